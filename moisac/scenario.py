@@ -396,6 +396,9 @@ def _coerce(name: str, value: Any, tp: Any) -> Any:
     raise TypeError(f"unsupported annotation {tp!r} for {name}")  # a bug in this module, not input
 
 
+coerce = _coerce  # public: the one type checker for every config of the project (hyperparameters too)
+
+
 def _describe(tp: Any) -> str:
     args = typing.get_args(tp)
     if len(args) == 2 and args[1] is Ellipsis:

@@ -1,0 +1,98 @@
+"""Pieces shared by the DRL agents: hyperparameters, per-agent random streams, soft updates."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass
+from typing import Any, Literal, Mapping, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from moisac.scenario import ConfigError, coerce  # one type checker for every config in the project
+
+__all__ = ["HParams", "make_generators", "randn", "soft_update", "resolve_dtype"]
+
+
+@dataclass(frozen=True)
+class HParams:
+    """Hyperparameters of every DRL method. Paper values where it gives them (Table I, Sec. V-A);
+    the rest are **(choice)** defaults, each overridable (``--hp name=value``)."""
+
+    algo: Literal["gdmddpg", "sac"] = "gdmddpg"  # the agent class; presets set the switches below
+    actor: Literal["diffusion", "mlp"] = "diffusion"  # GDMDDPG switch: diffusion (GDM) or MLP actor
+    exploration_noise: bool = True  # GDMDDPG switch: the TD3-style noise perturbation (Eq. 42)
+    replay: Literal["uniform", "per", "ere", "rper"] = "rper"  # GDMDDPG switch: replay sampling
+    actor_lr: float = 5e-4  # the best learning rate of Fig. 4(a)
+    critic_lr: float = 5e-4
+    gamma: float = 0.99
+    tau: float = 0.005  # soft target update epsilon (Eq. 29)
+    batch_size: int = 128  # B
+    buffer_size: int = 100_000  # B_max
+    hidden: int = 256  # denoiser, MLP actor and critic widths (choice for the denoiser)
+    diffusion_steps: int = 5  # G (choice)
+    schedule: Literal["vp", "linear", "cosine"] = "vp"
+    noise_sigma: float = 0.2  # sigma^ of Eq. 42 (choice)
+    noise_clip: float = 0.5  # b of Eq. 42 (choice)
+    f_min: int = 3000  # RPER F_min (Table I)
+    rho: float = 0.996  # ERE recency (MODEL.md)
+    beta1: float = 0.6
+    beta2_start: float = 0.4
+    beta2_end: float = 1.0
+    learning_starts: int = 1000  # (choice) transitions collected with uniform random actions before updates
+    updates_per_step: int = 1  # one update per slot, as the paper
+    sac_init_alpha: float = 1.0  # (choice) SAC's initial temperature, learned towards target entropy -A
+    alpha_lr: float = 5e-4
+
+    def with_overrides(self, d: Mapping[str, Any], prefix: str = "hp") -> "HParams":
+        hints = typing.get_type_hints(HParams)
+        vals = {}
+        for k, v in d.items():
+            if k not in hints:
+                raise ConfigError(f"{prefix}.{k}", v, f"one of the hyperparameters {sorted(hints)}")
+            vals[k] = coerce(f"{prefix}.{k}", v, hints[k])
+        out = dataclasses.replace(self, **vals)
+        out.validate(prefix)
+        return out
+
+    def validate(self, prefix: str = "hp") -> None:
+        pos = ["actor_lr", "critic_lr", "alpha_lr", "batch_size", "buffer_size", "hidden", "diffusion_steps",
+               "f_min", "updates_per_step", "sac_init_alpha"]
+        for name in pos:
+            v = getattr(self, name)
+            if not (v > 0 and v == v and v != float("inf")):
+                raise ConfigError(f"{prefix}.{name}", v, "a finite number > 0")
+        for name in ("gamma", "tau", "rho"):
+            v = getattr(self, name)
+            if not 0 < v <= 1:
+                raise ConfigError(f"{prefix}.{name}", v, "a number in (0, 1]")
+        for name in ("noise_sigma", "noise_clip", "learning_starts"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{prefix}.{name}", getattr(self, name), "a number >= 0")
+
+
+def resolve_dtype(name: str) -> torch.dtype:
+    return {"float32": torch.float32, "float64": torch.float64}[name]
+
+
+def make_generators(seeds: Sequence[int], device: torch.device | str = "cpu") -> list[torch.Generator]:
+    """One torch generator per agent, seeded from the agent's seed (its only source of randomness)."""
+    gens = []
+    for s in seeds:
+        g = torch.Generator(device=device)
+        g.manual_seed(int(s) * 7919 + 1)
+        gens.append(g)
+    return gens
+
+
+def randn(gens: Sequence[torch.Generator], shape: tuple[int, ...], dtype, device) -> Tensor:
+    """Standard normals (K, *shape), agent k's from generator k only."""
+    return torch.stack([torch.randn(shape, generator=g, dtype=dtype, device=device) for g in gens])
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """theta' <- tau theta + (1 - tau) theta' (Eq. 29)."""
+    tp, sp = list(target.parameters()), list(source.parameters())
+    torch._foreach_lerp_(tp, sp, tau)

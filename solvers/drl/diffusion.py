@@ -1,0 +1,78 @@
+"""The diffusion actor's noise schedules and reverse chain (Eqs. 31-41, MODEL.md).
+
+Reverse step, from x_G ~ N(0, I) down to x_0 (the action):
+    x_{g-1} = (x_g - beta_g / sqrt(1 - abar_g) * tanh(eps_eta(x_g, g, s))) / sqrt(alpha_g) + sqrt(beta~_g) z,
+    beta~_g = beta_g (1 - abar_{g-1}) / (1 - abar_g),  abar_0 = 1  (so beta~_1 = 0: no noise at the last step),
+then x_0 is clipped to [-1, 1]. The paper's (beta~_g)^2 in Eq. 41 and abar_{-1} in Eq. 36 are typos.
+The chain is reparameterised (all noise is an input), so -Q(s, actor(s)) trains through all G steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+__all__ = ["betas", "Schedule", "reverse_chain"]
+
+
+def betas(kind: str, G: int, *, c1: float = 0.1, c2: float = 10.0, linear_start: float = 1e-4,
+          linear_end: float = 2e-2, cosine_s: float = 0.008) -> Tensor:
+    """beta_1..beta_G (float64) of the VP (Eq. 32), linear or cosine schedule."""
+    g = torch.arange(1, G + 1, dtype=torch.float64)
+    if kind == "vp":
+        return 1.0 - torch.exp(-c1 / G - (2 * g - 1) / (2 * G ** 2) * (c2 - c1))
+    if kind == "linear":
+        return torch.linspace(linear_start, linear_end, G, dtype=torch.float64)
+    if kind == "cosine":
+        f = lambda t: torch.cos((t / G + cosine_s) / (1 + cosine_s) * math.pi / 2) ** 2  # noqa: E731
+        abar = f(torch.arange(0, G + 1, dtype=torch.float64)) / f(torch.tensor(0.0, dtype=torch.float64))
+        return torch.clamp(1 - abar[1:] / abar[:-1], max=0.999)
+    raise ValueError(f"unknown noise schedule {kind!r}: expected 'vp', 'linear' or 'cosine'")
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """alpha_g, abar_g and the posterior variance beta~_g for g = 1..G (index g - 1)."""
+
+    beta: Tensor
+    alpha: Tensor
+    abar: Tensor
+    beta_tilde: Tensor
+
+    @classmethod
+    def make(cls, kind: str, G: int, **kw) -> "Schedule":
+        beta = betas(kind, G, **kw)
+        alpha = 1 - beta
+        abar = torch.cumprod(alpha, 0)
+        abar_prev = torch.cat([torch.ones(1, dtype=abar.dtype), abar[:-1]])
+        return cls(beta, alpha, abar, beta * (1 - abar_prev) / (1 - abar))
+
+    @property
+    def G(self) -> int:
+        return len(self.beta)
+
+    def step_coefficients(self, g: int) -> tuple[float, float, float]:
+        """(1/sqrt(alpha_g), beta_g/sqrt(1 - abar_g), sqrt(beta~_g)) of step g (1-based)."""
+        i = g - 1
+        return (float(1 / torch.sqrt(self.alpha[i])), float(self.beta[i] / torch.sqrt(1 - self.abar[i])),
+                float(torch.sqrt(self.beta_tilde[i])))
+
+
+def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, noise: Tensor) -> Tensor:
+    """Run the reverse process. ``eps(x_g, g)`` is the denoiser with the state bound in.
+
+    ``noise`` (G, ..., A) holds standard normals: noise[0] is x_G, noise[j] (j = 1..G-1) is z of the
+    step g = G - j + 1 (step g = 1 adds none). Returns x_0 clipped to [-1, 1].
+    """
+    G = schedule.G
+    x = noise[0]
+    for j, g in enumerate(range(G, 0, -1)):
+        inv_sqrt_alpha, c_eps, sigma = schedule.step_coefficients(g)
+        x = inv_sqrt_alpha * (x - c_eps * torch.tanh(eps(x, g)))
+        if g > 1:
+            x = x + sigma * noise[j + 1]
+    return x.clamp(-1.0, 1.0)

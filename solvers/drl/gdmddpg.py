@@ -1,0 +1,122 @@
+"""GDMDDPG (Algorithm 1 of the paper) and its ablations, for K agents trained as one computation.
+
+Three switches (`HParams`): the actor is the conditional diffusion model (GDM, Eqs. 35-41) or an MLP;
+the exploration noise perturbation (Eq. 42) is on or off; replay is uniform, PER, ERE or RPER (Eqs. 43-47).
+DDPG is (mlp, noise on, uniform), as the paper runs it; GDMDDPG is (diffusion, on, rper).
+
+Per update, for every agent at once (Eqs. 26-29, 47):
+    y      = r + gamma (1 - done) Q'(s', mu'(s'))
+    L_Q    = mean_b c_b (Q(s_b, a_b) - y_b)^2                (c_b = 1 unless PER/RPER)
+    L_mu   = -mean_b Q(s_b, mu(s_b))                          (through all G denoising steps)
+    theta' <- tau theta + (1 - tau) theta'
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from .common import HParams, make_generators, randn, soft_update
+from .diffusion import Schedule, reverse_chain
+from .nets import Critic, Denoiser, MLPActor
+from .optim import BatchedAdam
+
+__all__ = ["GDMDDPG"]
+
+
+class DiffusionActor(torch.nn.Module):
+    """mu(s): the reverse chain of the conditional denoiser; all its noise is drawn per agent."""
+
+    def __init__(self, K, obs_dim, act_dim, gens, hp: HParams, dtype):
+        super().__init__()
+        self.denoiser = Denoiser(K, obs_dim, act_dim, gens, hidden=hp.hidden, dtype=dtype)
+        self.schedule = Schedule.make(hp.schedule, hp.diffusion_steps)
+        self.act_dim = act_dim
+
+    def forward(self, s: Tensor, noise: Tensor) -> Tensor:
+        """s (K, B, S); noise (K, G, B, A) -> a (K, B, A)."""
+        return reverse_chain(lambda x, g: self.denoiser(x, g, s), self.schedule, noise.transpose(0, 1))
+
+
+class GDMDDPG:
+    """K independent agents; agent k draws only from its own generator (seeded by seeds[k])."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
+                 lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32):
+        self.hp, self.K, self.obs_dim, self.act_dim = hp, len(seeds), obs_dim, act_dim
+        self.device, self.dtype = torch.device(device), dtype
+        init_gens = make_generators(seeds)  # CPU: the same initial weights on every device
+        if hp.actor == "diffusion":
+            self.actor = DiffusionActor(self.K, obs_dim, act_dim, init_gens, hp, dtype)
+        else:
+            self.actor = MLPActor(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype)
+        self.critic = Critic(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype)
+        self.actor.to(self.device)
+        self.critic.to(self.device)
+        self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
+        lrs = lrs or [(hp.actor_lr, hp.critic_lr)] * self.K
+        self.actor_opt = BatchedAdam(self.actor.parameters(), [a for a, _ in lrs])
+        self.critic_opt = BatchedAdam(self.critic.parameters(), [c for _, c in lrs])
+        self.gens = make_generators([s + 104729 for s in seeds], self.device)  # acting and training noise
+
+    # -- policy -----------------------------------------------------------------------------------
+    def _policy(self, actor, s: Tensor, gens=None) -> Tensor:
+        if self.hp.actor == "diffusion":
+            B = s.shape[1]
+            noise = randn(gens or self.gens, (self.hp.diffusion_steps, B, self.act_dim), self.dtype, self.device)
+            return actor(s, noise)
+        return actor(s)
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, explore: bool = True, gens=None) -> Tensor:
+        """obs (K, S) -> actions (K, A) in [-1, 1]; with `explore`, the noise perturbation of Eq. 42.
+
+        The diffusion actor is stochastic by design: its chain noise comes from `gens` (default: the
+        agent's own streams; evaluation passes separate ones so that it does not shift training)."""
+        a = self._policy(self.actor, obs[:, None, :], gens)[:, 0, :]
+        if explore and self.hp.exploration_noise:
+            eps = randn(self.gens, (self.act_dim,), self.dtype, self.device) * self.hp.noise_sigma
+            a = (a + eps.clamp(-self.hp.noise_clip, self.hp.noise_clip)).clamp(-1.0, 1.0)
+        return a
+
+    # -- learning ---------------------------------------------------------------------------------
+    def update(self, batch) -> dict[str, Tensor]:
+        """One gradient step for every agent; returns per-agent losses (K,) and |TD errors| (K, B)."""
+        s, a, r, s2, d, w = batch.obs, batch.act, batch.rew, batch.next_obs, batch.done, batch.weights
+        with torch.no_grad():
+            y = r + self.hp.gamma * (1.0 - d) * self.critic_t(s2, self._policy(self.actor_t, s2))
+        td = self.critic(s, a) - y
+        critic_loss = (w * td.pow(2)).mean(-1)
+        self.critic_opt.zero_grad()
+        critic_loss.sum().backward()
+        self.critic_opt.step()
+
+        actor_loss = -self.critic(s, self._policy(self.actor, s)).mean(-1)
+        self.actor_opt.zero_grad()
+        actor_loss.sum().backward(inputs=self.actor_opt.params)
+        self.actor_opt.step()
+
+        soft_update(self.critic_t, self.critic, self.hp.tau)
+        soft_update(self.actor_t, self.actor, self.hp.tau)
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td.detach().abs()}
+
+    # -- checkpoints ------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+            "actor_t": self.actor_t.state_dict(), "critic_t": self.critic_t.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+            "gens": [g.get_state() for g in self.gens],
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        for name in ("actor", "critic", "actor_t", "critic_t"):
+            getattr(self, name).load_state_dict(d[name])
+        self.actor_opt.load_state_dict(d["actor_opt"])
+        self.critic_opt.load_state_dict(d["critic_opt"])
+        for g, st in zip(self.gens, d["gens"]):
+            g.set_state(st.cpu())

@@ -1,0 +1,103 @@
+"""Soft actor-critic (Haarnoja et al. 2018, with the learned temperature of the 2018 follow-up),
+for K agents trained as one computation. Twin critics, squashed Gaussian policy, target entropy -A.
+
+Per update (all agents at once):
+    a'       ~ pi(s'),  y = r + gamma (1 - done) (min_j Q'_j(s', a') - alpha log pi(a'|s'))
+    L_Q      = sum_j mean_b c_b (Q_j(s_b, a_b) - y_b)^2
+    L_pi     = mean_b (alpha log pi(a~|s) - min_j Q_j(s, a~)),  a~ ~ pi(s) reparameterised
+    L_alpha  = -mean_b log_alpha (log pi(a~|s) + target_entropy)
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from .common import HParams, make_generators, randn, soft_update
+from .nets import Critic, GaussianActor
+from .optim import BatchedAdam
+
+__all__ = ["SAC"]
+
+
+class SAC:
+    def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
+                 lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32):
+        self.hp, self.K, self.obs_dim, self.act_dim = hp, len(seeds), obs_dim, act_dim
+        self.device, self.dtype = torch.device(device), dtype
+        init_gens = make_generators(seeds)
+        self.actor = GaussianActor(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype).to(self.device)
+        self.q1 = Critic(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype).to(self.device)
+        self.q2 = Critic(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype).to(self.device)
+        self.q1_t = copy.deepcopy(self.q1).requires_grad_(False)
+        self.q2_t = copy.deepcopy(self.q2).requires_grad_(False)
+        self.log_alpha = torch.nn.Parameter(torch.full((self.K,), float(torch.log(torch.tensor(hp.sac_init_alpha))),
+                                                       dtype=dtype, device=self.device))
+        self.target_entropy = -float(act_dim)
+        lrs = lrs or [(hp.actor_lr, hp.critic_lr)] * self.K
+        self.actor_opt = BatchedAdam(self.actor.parameters(), [a for a, _ in lrs])
+        self.critic_opt = BatchedAdam([*self.q1.parameters(), *self.q2.parameters()], [c for _, c in lrs])
+        self.alpha_opt = BatchedAdam([self.log_alpha], [hp.alpha_lr] * self.K)
+        self.gens = make_generators([s + 104729 for s in seeds], self.device)
+
+    def _xi(self, B: int, gens=None) -> Tensor:
+        return randn(gens or self.gens, (B, self.act_dim), self.dtype, self.device)
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, explore: bool = True, gens=None) -> Tensor:
+        """Sample from the policy when exploring; its mean (tanh mu) otherwise."""
+        a, _ = self.actor(obs[:, None, :], self._xi(1, gens) if explore else None)
+        return a[:, 0, :]
+
+    def update(self, batch) -> dict[str, Tensor]:
+        s, a, r, s2, d, w = batch.obs, batch.act, batch.rew, batch.next_obs, batch.done, batch.weights
+        B = s.shape[1]
+        alpha = self.log_alpha.detach().exp()[:, None]
+        with torch.no_grad():
+            a2, logp2 = self.actor(s2, self._xi(B))
+            q_next = torch.minimum(self.q1_t(s2, a2), self.q2_t(s2, a2)) - alpha * logp2
+            y = r + self.hp.gamma * (1.0 - d) * q_next
+        td1, td2 = self.q1(s, a) - y, self.q2(s, a) - y
+        critic_loss = (w * td1.pow(2)).mean(-1) + (w * td2.pow(2)).mean(-1)
+        self.critic_opt.zero_grad()
+        critic_loss.sum().backward()
+        self.critic_opt.step()
+
+        a_pi, logp = self.actor(s, self._xi(B))
+        q_pi = torch.minimum(self.q1(s, a_pi), self.q2(s, a_pi))
+        actor_loss = (alpha * logp - q_pi).mean(-1)
+        self.actor_opt.zero_grad()
+        actor_loss.sum().backward(inputs=self.actor_opt.params)
+        self.actor_opt.step()
+
+        alpha_loss = -(self.log_alpha[:, None] * (logp.detach() + self.target_entropy)).mean(-1)
+        self.alpha_opt.zero_grad()
+        alpha_loss.sum().backward()
+        self.alpha_opt.step()
+
+        soft_update(self.q1_t, self.q1, self.hp.tau)
+        soft_update(self.q2_t, self.q2, self.hp.tau)
+        td = 0.5 * (td1.detach().abs() + td2.detach().abs())
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td,
+                "alpha": alpha[:, 0]}
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(), "q1": self.q1.state_dict(), "q2": self.q2.state_dict(),
+            "q1_t": self.q1_t.state_dict(), "q2_t": self.q2_t.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
+            "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+            "alpha_opt": self.alpha_opt.state_dict(), "gens": [g.get_state() for g in self.gens],
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        for name in ("actor", "q1", "q2", "q1_t", "q2_t"):
+            getattr(self, name).load_state_dict(d[name])
+        with torch.no_grad():
+            self.log_alpha.copy_(d["log_alpha"])
+        for name in ("actor_opt", "critic_opt", "alpha_opt"):
+            getattr(self, name).load_state_dict(d[name])
+        for g, st in zip(self.gens, d["gens"]):
+            g.set_state(st.cpu())
