@@ -1,4 +1,4 @@
-"""The `moisac` command line. Verbs so far: `demo`. (`train`, `study` and `reproduce` come next.)
+"""The `moisac` command line. Verbs so far: `demo`, `train`. (`study` and `reproduce` come next.)
 
 Bad input (an unknown scenario field, an impossible value) is reported in one line naming the field,
 with exit status 2 and no traceback.
@@ -68,6 +68,47 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    """Train K agents of one method (K = --seeds, seeds --seed .. --seed+K-1) as one batched job.
+
+    Writes spec.json, episodes.csv, eval.csv and checkpoint.pt into --out; run the same command again
+    to resume a killed job from its last checkpoint."""
+    from solvers.drl.presets import PRESETS
+    from solvers.drl.train import CheckpointError, TrainingDiverged, make_spec, train
+
+    if args.algo not in PRESETS:
+        raise ConfigError("--algo", args.algo, f"one of {sorted(PRESETS)}")
+    if args.episodes < 1:
+        raise ConfigError("--episodes", args.episodes, "an integer >= 1")
+    if args.seeds < 1:
+        raise ConfigError("--seeds", args.seeds, "an integer >= 1")
+    device = args.device
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError("--device", device, "a device this machine has (torch sees no CUDA device)")
+    spec = make_spec(args.algo, args.episodes, list(range(args.seed, args.seed + args.seeds)),
+                     scenario_overrides=parse_overrides(args.set or []), hp_overrides=parse_overrides(args.hp or []),
+                     eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                     checkpoint_every=args.checkpoint_every, device=device, dtype=args.dtype)
+    try:
+        res = train(spec, args.out, progress=not args.quiet, resume=not args.no_resume)
+    except CheckpointError as e:
+        print(f"moisac: error: {e}", file=sys.stderr)
+        return 2
+    except TrainingDiverged as e:
+        print(f"moisac: training stopped: {e}", file=sys.stderr)
+        return 1
+    last = [r for r in res["eval"] if r["episode"] == max(x["episode"] for x in res["eval"])]
+    print(f"{args.algo}: {args.episodes} episodes x {spec.K} agent(s) -> {res['out']}")
+    print(f"{'seed':>6}{'eval return':>13}{'rate':>8}{'G dB':>9}{'energy J':>10}{'penalties':>11}")
+    for r in last:
+        print(f"{r['seed']:>6}{r['return']:>13.1f}{r['rate']:>8.3f}{r['gain_db']:>9.2f}{r['energy']:>10.2f}"
+              f"{r['penalties']:>11.1f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="moisac", description="Multi-objective low-altitude IRS-assisted ISAC toolkit.")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -78,6 +119,25 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="scenario override, repeatable: --set bs.power_dbm=35 --set uav.altitude=60")
     d.set_defaults(func=_cmd_demo)
+
+    t = sub.add_parser("train", help="train a DRL method (GDMDDPG, its ablations, DDPG, SAC, ...)",
+                       description=_cmd_train.__doc__)
+    t.add_argument("--algo", required=True, metavar="METHOD",
+                   help="ddpg | sac | gdm-ddpg | gdm-ddpg+np | gdmddpg | comm-only | sens-only | random")
+    t.add_argument("--episodes", type=int, default=200, help="training episodes (default 200; the paper: 4500)")
+    t.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    t.add_argument("--seeds", type=int, default=1, help="number of agents/seeds trained at once (default 1)")
+    t.add_argument("--out", required=True, help="run directory (created; resumed if it holds a checkpoint)")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, e.g. bs.power_dbm=35")
+    t.add_argument("--hp", action="append", metavar="KEY=VALUE", help="hyperparameter override, e.g. actor_lr=1e-4")
+    t.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    t.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    t.add_argument("--eval-every", type=int, default=10, help="episodes between evaluations (default 10)")
+    t.add_argument("--eval-episodes", type=int, default=3, help="episodes per evaluation (default 3)")
+    t.add_argument("--checkpoint-every", type=int, default=10, help="episodes between checkpoints (default 10)")
+    t.add_argument("--no-resume", action="store_true", help="start afresh even if --out holds a checkpoint")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train)
     return p
 
 

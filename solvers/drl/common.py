@@ -33,6 +33,7 @@ class HParams:
     hidden: int = 256  # denoiser, MLP actor and critic widths (choice for the denoiser)
     diffusion_steps: int = 5  # G (choice)
     schedule: Literal["vp", "linear", "cosine"] = "vp"
+    clip_denoised: bool = False  # clip the x_0 estimate inside each reverse step (see diffusion.reverse_chain)
     noise_sigma: float = 0.2  # sigma^ of Eq. 42 (choice)
     noise_clip: float = 0.5  # b of Eq. 42 (choice)
     f_min: int = 3000  # RPER F_min (Table I)

@@ -61,18 +61,38 @@ class Schedule:
         return (float(1 / torch.sqrt(self.alpha[i])), float(self.beta[i] / torch.sqrt(1 - self.abar[i])),
                 float(torch.sqrt(self.beta_tilde[i])))
 
+    def posterior_coefficients(self, g: int) -> tuple[float, float, float, float]:
+        """Eq. 37's (sqrt(abar_{g-1}) beta_g/(1 - abar_g), sqrt(alpha_g)(1 - abar_{g-1})/(1 - abar_g)) and
+        Eq. 38's (sqrt(abar_g), sqrt(1 - abar_g)) of step g (1-based)."""
+        i = g - 1
+        abar_prev = self.abar[i - 1] if i > 0 else torch.tensor(1.0, dtype=self.abar.dtype)
+        c_x0 = torch.sqrt(abar_prev) * self.beta[i] / (1 - self.abar[i])
+        c_xg = torch.sqrt(self.alpha[i]) * (1 - abar_prev) / (1 - self.abar[i])
+        return float(c_x0), float(c_xg), float(torch.sqrt(self.abar[i])), float(torch.sqrt(1 - self.abar[i]))
 
-def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, noise: Tensor) -> Tensor:
+
+def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, noise: Tensor,
+                  clip_denoised: bool = False) -> Tensor:
     """Run the reverse process. ``eps(x_g, g)`` is the denoiser with the state bound in.
 
     ``noise`` (G, ..., A) holds standard normals: noise[0] is x_G, noise[j] (j = 1..G-1) is z of the
     step g = G - j + 1 (step g = 1 adds none). Returns x_0 clipped to [-1, 1].
+
+    ``clip_denoised=False`` is MODEL.md's mean, Eq. 39. ``True`` computes the same mean the paper's
+    way round, Eq. 38 then Eq. 37, but clips the estimate x^_0 to [-1, 1] in between (DDPM practice,
+    as Diffusion-QL does): kappa = c0 clip(x^_0) + c1 x_g; without the clip both are one formula.
     """
     G = schedule.G
     x = noise[0]
     for j, g in enumerate(range(G, 0, -1)):
-        inv_sqrt_alpha, c_eps, sigma = schedule.step_coefficients(g)
-        x = inv_sqrt_alpha * (x - c_eps * torch.tanh(eps(x, g)))
+        e = torch.tanh(eps(x, g))
+        if clip_denoised:
+            c_x0, c_xg, sqrt_abar, sqrt_1m_abar = schedule.posterior_coefficients(g)
+            x0 = ((x - sqrt_1m_abar * e) / sqrt_abar).clamp(-1.0, 1.0)  # Eq. 38, clipped
+            x = c_x0 * x0 + c_xg * x  # Eq. 37
+        else:
+            inv_sqrt_alpha, c_eps, _ = schedule.step_coefficients(g)
+            x = inv_sqrt_alpha * (x - c_eps * e)  # Eq. 39
         if g > 1:
-            x = x + sigma * noise[j + 1]
+            x = x + schedule.step_coefficients(g)[2] * noise[j + 1]
     return x.clamp(-1.0, 1.0)

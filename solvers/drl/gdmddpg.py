@@ -35,10 +35,12 @@ class DiffusionActor(torch.nn.Module):
         self.denoiser = Denoiser(K, obs_dim, act_dim, gens, hidden=hp.hidden, dtype=dtype)
         self.schedule = Schedule.make(hp.schedule, hp.diffusion_steps)
         self.act_dim = act_dim
+        self.clip_denoised = hp.clip_denoised
 
     def forward(self, s: Tensor, noise: Tensor) -> Tensor:
         """s (K, B, S); noise (K, G, B, A) -> a (K, B, A)."""
-        return reverse_chain(lambda x, g: self.denoiser(x, g, s), self.schedule, noise.transpose(0, 1))
+        return reverse_chain(lambda x, g: self.denoiser(x, g, s), self.schedule, noise.transpose(0, 1),
+                             clip_denoised=self.clip_denoised)
 
 
 class GDMDDPG:

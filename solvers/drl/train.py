@@ -150,8 +150,8 @@ class _Episode:
         self.n += 1
 
     def rows(self, episode: int, seeds: Sequence[int]) -> list[dict]:
-        return [{"episode": episode, "agent": k, "seed": s, "return": self.ret[k],
-                 **{m: v[k] / self.n for m, v in self.sums.items()}, "penalties": self.pen[k]}
+        return [{"episode": int(episode), "agent": k, "seed": int(s), "return": float(self.ret[k]),
+                 **{m: float(v[k] / self.n) for m, v in self.sums.items()}, "penalties": float(self.pen[k])}
                 for k, s in enumerate(seeds)]
 
 
@@ -188,8 +188,11 @@ def _mean_rows(rows: list[dict], episode: int, K: int, seeds) -> list[dict]:
     return out
 
 
-def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool = True) -> dict[str, Any]:
-    """Train (or resume) the job; returns {"episodes": rows, "eval": rows, "out": path}."""
+def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool = True,
+          on_episode=None) -> dict[str, Any]:
+    """Train (or resume) the job; returns {"episodes": rows, "eval": rows, "out": path}.
+
+    ``on_episode(done)`` is called after each finished episode (and its checkpoint, if one is due)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     spec_path, ckpt_path = out / "spec.json", out / "checkpoint.pt"
@@ -295,6 +298,8 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
         bar.update(1)
         if done % spec.checkpoint_every == 0 or done == spec.episodes:
             save(done)
+        if on_episode is not None:
+            on_episode(done)
     bar.close()
     if start >= spec.episodes and not (out / "episodes.csv").exists():
         save(spec.episodes)
