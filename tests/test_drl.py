@@ -220,3 +220,42 @@ def test_corrupt_or_foreign_checkpoint_is_refused(tmp_path):
           progress=False)
     with pytest.raises(CheckpointError, match="another job"):
         train(spec, other, progress=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Real (short) training
+# ---------------------------------------------------------------------------------------------
+
+LEARN_SC = {"horizon.slots": 10, "bs.antennas": 1, "irs.lx": 1, "irs.ly": 2, "users.positions": [[180, 190, 0]]}
+LEARN_HP = {"learning_starts": 100, "batch_size": 32, "f_min": 100, "buffer_size": 2000, "hidden": 32,
+            "actor_lr": 1e-3, "critic_lr": 1e-3}
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny networks: one thread is faster, and the numbers do not depend on the core count
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def random_returns(tmp_path_factory, one_thread):
+    spec = make_spec("random", 1, [0, 1, 2], scenario_overrides=LEARN_SC, eval_every=0, eval_episodes=3)
+    return [r["return"] for r in train(spec, tmp_path_factory.mktemp("rand"), progress=False)["eval"]]
+
+
+@pytest.mark.parametrize("method", ["ddpg", "sac", "gdm-ddpg", "gdm-ddpg+np", "gdmddpg"])
+def test_short_training_beats_random(method, tmp_path, random_returns, one_thread):
+    """3000 slots of real training (a 1-antenna, 1-user, 2-element task, from the corner (0, 300)) on
+    3 seeds; each trained policy's evaluation return beats the random policy's on the same evaluation
+    episodes by more than 10% of its magnitude. The random policy loses most to the boundary penalty
+    (about 5 of 10 slots), which any learner must learn to avoid. Measured when written (2 cores):
+    DDPG and SAC beat random by 80-85% on every seed, the diffusion variants by 13-84% (they keep the
+    chain's sampling noise at evaluation, as the paper's actor does)."""
+    spec = make_spec(method, 300, [0, 1, 2], scenario_overrides=LEARN_SC, hp_overrides=LEARN_HP,
+                     eval_every=0, eval_episodes=3, checkpoint_every=1000)
+    res = train(spec, tmp_path, progress=False)
+    trained = [r["return"] for r in res["eval"]]
+    for k, (t, r) in enumerate(zip(trained, random_returns)):
+        assert t > r + 0.1 * abs(r), f"{method} seed {k}: trained {t:.1f} vs random {r:.1f}"

@@ -33,7 +33,10 @@ class HParams:
     hidden: int = 256  # denoiser, MLP actor and critic widths (choice for the denoiser)
     diffusion_steps: int = 5  # G (choice)
     schedule: Literal["vp", "linear", "cosine"] = "vp"
-    clip_denoised: bool = False  # clip the x_0 estimate inside each reverse step (see diffusion.reverse_chain)
+    # (choice) clip the x_0 estimate inside each reverse step, as the reference GDM implementation
+    # does (see diffusion.reverse_chain); False is MODEL.md's literal Eq. 39, which with the VP
+    # schedule saturates ~94% of the untrained actor's outputs at +-1, where the clip has no gradient.
+    clip_denoised: bool = True
     noise_sigma: float = 0.2  # sigma^ of Eq. 42 (choice)
     noise_clip: float = 0.5  # b of Eq. 42 (choice)
     f_min: int = 3000  # RPER F_min (Table I)
