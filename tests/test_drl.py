@@ -259,3 +259,15 @@ def test_short_training_beats_random(method, tmp_path, random_returns, one_threa
     trained = [r["return"] for r in res["eval"]]
     for k, (t, r) in enumerate(zip(trained, random_returns)):
         assert t > r + 0.1 * abs(r), f"{method} seed {k}: trained {t:.1f} vs random {r:.1f}"
+
+
+def test_per_agent_learning_rates_and_schedules_equal_single_runs(tmp_path):
+    """Fig. 4(a)/(b) sweeps as one job: K agents with K learning rates and K noise schedules."""
+    kw = dict(scenario_overrides=TINY_SC, hp_overrides=TINY_HP, eval_every=0, eval_episodes=1, dtype="float64")
+    lrs, scheds = ((1e-4, 1e-4), (1e-3, 5e-4)), ("vp", "cosine")
+    batched = train(make_spec("gdmddpg", 4, [3, 3], lrs=lrs, schedules=scheds, **kw), tmp_path / "b", progress=False)
+    for k in range(2):
+        single = train(make_spec("gdmddpg", 4, [3], lrs=(lrs[k],), schedules=(scheds[k],), **kw),
+                       tmp_path / f"s{k}", progress=False)
+        np.testing.assert_allclose(_rows(batched)[k::2], _rows(single), rtol=1e-9, atol=1e-9)
+    assert not np.allclose(_rows(batched)[0::2], _rows(batched)[1::2])

@@ -16,7 +16,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-__all__ = ["betas", "Schedule", "reverse_chain"]
+__all__ = ["betas", "Schedule", "StackedSchedule", "reverse_chain"]
 
 
 def betas(kind: str, G: int, *, c1: float = 0.1, c2: float = 10.0, linear_start: float = 1e-4,
@@ -49,7 +49,11 @@ class Schedule:
         alpha = 1 - beta
         abar = torch.cumprod(alpha, 0)
         abar_prev = torch.cat([torch.ones(1, dtype=abar.dtype), abar[:-1]])
-        return cls(beta, alpha, abar, beta * (1 - abar_prev) / (1 - abar))
+        sched = cls(beta, alpha, abar, beta * (1 - abar_prev) / (1 - abar))
+        # The chain runs at every action and update: its per-step scalars are computed once, as floats.
+        object.__setattr__(sched, "_step", [sched._step_coefficients(g) for g in range(1, G + 1)])
+        object.__setattr__(sched, "_post", [sched._posterior_coefficients(g) for g in range(1, G + 1)])
+        return sched
 
     @property
     def G(self) -> int:
@@ -57,18 +61,46 @@ class Schedule:
 
     def step_coefficients(self, g: int) -> tuple[float, float, float]:
         """(1/sqrt(alpha_g), beta_g/sqrt(1 - abar_g), sqrt(beta~_g)) of step g (1-based)."""
-        i = g - 1
-        return (float(1 / torch.sqrt(self.alpha[i])), float(self.beta[i] / torch.sqrt(1 - self.abar[i])),
-                float(torch.sqrt(self.beta_tilde[i])))
+        return self._step[g - 1]
 
     def posterior_coefficients(self, g: int) -> tuple[float, float, float, float]:
         """Eq. 37's (sqrt(abar_{g-1}) beta_g/(1 - abar_g), sqrt(alpha_g)(1 - abar_{g-1})/(1 - abar_g)) and
         Eq. 38's (sqrt(abar_g), sqrt(1 - abar_g)) of step g (1-based)."""
+        return self._post[g - 1]
+
+    def _step_coefficients(self, g: int) -> tuple[float, float, float]:
+        i = g - 1
+        return (float(1 / torch.sqrt(self.alpha[i])), float(self.beta[i] / torch.sqrt(1 - self.abar[i])),
+                float(torch.sqrt(self.beta_tilde[i])))
+
+    def _posterior_coefficients(self, g: int) -> tuple[float, float, float, float]:
         i = g - 1
         abar_prev = self.abar[i - 1] if i > 0 else torch.tensor(1.0, dtype=self.abar.dtype)
         c_x0 = torch.sqrt(abar_prev) * self.beta[i] / (1 - self.abar[i])
         c_xg = torch.sqrt(self.alpha[i]) * (1 - abar_prev) / (1 - self.abar[i])
         return float(c_x0), float(c_xg), float(torch.sqrt(self.abar[i])), float(torch.sqrt(1 - self.abar[i]))
+
+
+class StackedSchedule:
+    """K agents' schedules (one each, all with the same G) as (K, 1, 1) coefficient tensors, so that
+    agents with different noise schedules run one batched chain (x is (K, B, A))."""
+
+    def __init__(self, schedules: "list[Schedule]", dtype=torch.float32, device="cpu"):
+        Gs = {s.G for s in schedules}
+        if len(Gs) != 1:
+            raise ValueError(f"stacked schedules need one number of steps G, got {sorted(Gs)}")
+        self.G = Gs.pop()
+        col = lambda vals: torch.tensor(vals, dtype=dtype, device=device).view(-1, 1, 1)  # noqa: E731
+        self._step = [tuple(col(c) for c in zip(*[s.step_coefficients(g) for s in schedules]))
+                      for g in range(1, self.G + 1)]
+        self._post = [tuple(col(c) for c in zip(*[s.posterior_coefficients(g) for s in schedules]))
+                      for g in range(1, self.G + 1)]
+
+    def step_coefficients(self, g: int):
+        return self._step[g - 1]
+
+    def posterior_coefficients(self, g: int):
+        return self._post[g - 1]
 
 
 def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, noise: Tensor,

@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from .common import HParams, make_generators, randn, soft_update
-from .diffusion import Schedule, reverse_chain
+from .diffusion import Schedule, StackedSchedule, reverse_chain
 from .nets import Critic, Denoiser, MLPActor
 from .optim import BatchedAdam
 
@@ -30,10 +30,14 @@ __all__ = ["GDMDDPG"]
 class DiffusionActor(torch.nn.Module):
     """mu(s): the reverse chain of the conditional denoiser; all its noise is drawn per agent."""
 
-    def __init__(self, K, obs_dim, act_dim, gens, hp: HParams, dtype):
+    def __init__(self, K, obs_dim, act_dim, gens, hp: HParams, dtype, schedules: Sequence[str] | None = None,
+                 device="cpu"):
         super().__init__()
         self.denoiser = Denoiser(K, obs_dim, act_dim, gens, hidden=hp.hidden, dtype=dtype)
-        self.schedule = Schedule.make(hp.schedule, hp.diffusion_steps)
+        if schedules is None or len(set(schedules)) == 1:
+            self.schedule = Schedule.make(schedules[0] if schedules else hp.schedule, hp.diffusion_steps)
+        else:  # one noise schedule per agent (the Fig. 4(b) sweep as one job)
+            self.schedule = StackedSchedule([Schedule.make(k, hp.diffusion_steps) for k in schedules], dtype, device)
         self.act_dim = act_dim
         self.clip_denoised = hp.clip_denoised
 
@@ -47,12 +51,13 @@ class GDMDDPG:
     """K independent agents; agent k draws only from its own generator (seeded by seeds[k])."""
 
     def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
-                 lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32):
+                 lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32,
+                 schedules: Sequence[str] | None = None):
         self.hp, self.K, self.obs_dim, self.act_dim = hp, len(seeds), obs_dim, act_dim
         self.device, self.dtype = torch.device(device), dtype
         init_gens = make_generators(seeds)  # CPU: the same initial weights on every device
         if hp.actor == "diffusion":
-            self.actor = DiffusionActor(self.K, obs_dim, act_dim, init_gens, hp, dtype)
+            self.actor = DiffusionActor(self.K, obs_dim, act_dim, init_gens, hp, dtype, schedules, self.device)
         else:
             self.actor = MLPActor(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype)
         self.critic = Critic(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype)

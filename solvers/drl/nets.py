@@ -71,13 +71,16 @@ class Denoiser(nn.Module):
                  hidden: int = 256, t_dim: int = 16, dtype=torch.float32):
         super().__init__()
         self.t_dim = t_dim
+        self._emb: dict = {}
         self.time_mlp = BatchedMLP(K, [t_dim, 16, 8], generators, dtype)
         self.mid = BatchedMLP(K, [act_dim + 8 + obs_dim, hidden, hidden, act_dim], generators, dtype)
 
     def forward(self, x: Tensor, g: int, s: Tensor) -> Tensor:
         K, B, _ = x.shape
-        emb = sinusoidal_embedding(torch.full((K, 1), float(g), dtype=x.dtype, device=x.device), self.t_dim)
-        t = self.time_mlp(emb).expand(K, B, -1)
+        key = (g, x.dtype, x.device)
+        if key not in self._emb:  # the embedding of a step index is a constant
+            self._emb[key] = sinusoidal_embedding(torch.full((K, 1), float(g), dtype=x.dtype, device=x.device), self.t_dim)
+        t = self.time_mlp(self._emb[key]).expand(K, B, -1)
         return self.mid(torch.cat([x, t, s], dim=-1))
 
 

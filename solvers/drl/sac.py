@@ -25,7 +25,7 @@ __all__ = ["SAC"]
 
 class SAC:
     def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
-                 lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32):
+                 lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32, schedules=None):
         self.hp, self.K, self.obs_dim, self.act_dim = hp, len(seeds), obs_dim, act_dim
         self.device, self.dtype = torch.device(device), dtype
         init_gens = make_generators(seeds)

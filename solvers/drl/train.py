@@ -62,6 +62,7 @@ class TrainSpec:
     seeds: tuple[int, ...]
     episodes: int
     lrs: tuple[tuple[float, float], ...] | None = None  # per-agent (actor, critic) learning rates
+    schedules: tuple[str, ...] | None = None  # per-agent diffusion noise schedules
     eval_every: int = 10  # episodes between evaluations (0: only at the end)
     eval_episodes: int = 3
     checkpoint_every: int = 10
@@ -106,7 +107,7 @@ def _make_agent(spec: TrainSpec, obs_dim: int, act_dim: int):
         return None
     cls = SAC if spec.hp.algo == "sac" else GDMDDPG
     return cls(obs_dim, act_dim, spec.hp, spec.seeds, lrs=spec.lrs, device=spec.device,
-               dtype=resolve_dtype(spec.dtype))
+               dtype=resolve_dtype(spec.dtype), schedules=spec.schedules)
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -318,6 +319,7 @@ def load_agent(out: str | Path, device: str | None = None):
                      scenarios=tuple(Scenario.from_dict(s) for s in d["scenarios"]),
                      seeds=tuple(d["seeds"]), episodes=d["episodes"],
                      lrs=tuple(map(tuple, d["lrs"])) if d["lrs"] else None,
+                     schedules=tuple(d["schedules"]) if d.get("schedules") else None,
                      eval_every=d["eval_every"], eval_episodes=d["eval_episodes"],
                      checkpoint_every=d["checkpoint_every"], device=device or d["device"], dtype=d["dtype"])
     env = BatchedIRSISACEnv(list(spec.scenarios))
