@@ -74,6 +74,12 @@ def test_bs_sdr_meets_constraints_and_reports_the_gap(rate_points):
             assert np.isfinite(r.gap) and r.gap >= -1e-5  # the SDR value bounds every extracted G
             if not r.rank_one:
                 assert r.randomised > 0  # the randomisation ran, and its gap is the one reported
+    # Force the randomisation path (rank_tol < 0: never "rank one"): still feasible, gap reported.
+    s, _, th, sinr = rate_points[0]
+    Gamma = np.where(0.5 * sinr >= 1e-3, 0.5 * sinr, 0.0)
+    r = bs_step.bs_sdr(s, th, Gamma, rank_tol=-1.0, n_random=8)
+    assert r.ok and not r.rank_one and r.randomised == 8 and np.isfinite(r.gap) and r.gap >= -1e-5
+    _assert_feasible(s, r.W, th, Gamma)
 
 
 def test_single_user_sdr_is_rank_one():
@@ -130,6 +136,7 @@ def test_irs_steps_keep_feasibility_and_never_lower_g(rate_points):
         _assert_feasible(s, W, fast.theta, Gamma)
         sdr = irs_step.irs_sdr(s, W, Gamma, theta_fallback=th)
         assert sdr.ok and sdr.gain >= G0 and sdr.gain <= sdr.sdr_value * (1 + 1e-5)
+        assert np.isfinite(sdr.rank_ratio) and sdr.gap == pytest.approx(1 - sdr.gain / sdr.sdr_value)
         _assert_feasible(s, W, sdr.theta, Gamma)
     assert irs_step.irs_elementwise_gain(s, W, th, 10 * sinr + 1).status == "infeasible"
 

@@ -120,13 +120,13 @@ def ao_sum_rate(slot: Slot, theta0: np.ndarray, *, W0: np.ndarray | None = None,
 
     Returns (W, theta, history of R^U after each half-step, non-decreasing)."""
     theta = np.mod(np.asarray(theta0, float), 2 * np.pi)
-    res = wmmse(slot.H(theta), slot.p_max, slot.noise, W0)
+    res = wmmse(slot.H(theta), slot.p_max, slot.noise, W0, max_iter=100, tol=1e-5)
     W = res.W
     hist = [float(res.rate)]
     for _ in range(max_iter):
         theta, h = irs_elementwise_weighted(slot, W, theta, 1.0, 0.0, max_sweeps=4)
         hist.append(max(float(h[-1]), hist[-1]))
-        res = wmmse(slot.H(theta), slot.p_max, slot.noise, W)  # warm start: never lower
+        res = wmmse(slot.H(theta), slot.p_max, slot.noise, W, max_iter=100, tol=1e-5)  # warm: never lower
         W = res.W
         hist.append(max(float(res.rate), hist[-1]))
         if hist[-1] - hist[-3] <= tol * abs(hist[-1]):

@@ -12,17 +12,27 @@ It is stated once per (M, N) (`BSProblem`) with Hermitian Parameters and re-solv
 Gamma_n Q_n parameter-affine), ``gamma`` (the right-hand side Gamma_n sigma^2 / sigma^2) and ``p_max``.
 ``A_hat = A / tr(A)`` scales the objective to O(P_max).
 
-Rank-one extraction (`extract`): principal eigenvectors, then Gaussian randomisation
-``w_n ~ CN(0, R_n)``; each candidate keeps only its directions u_n, and the powers are re-optimised
-exactly by the LP ``max sum_n p_n |c u_n|^2`` s.t. the SINR constraints (linear in p) and
-``sum p_n <= P_max``, so every returned W is feasible by construction and then checked with
-`moisac.physics.sinr`. The relaxation gap is (SDR value - extracted G) / SDR value.
+Rank-one extraction (`extract`): principal eigenvectors, then (when some R_n is not numerically rank
+one) Gaussian randomisation ``w_n ~ CN(0, R_n)``; each candidate keeps only its directions u_n, and the
+powers are re-optimised exactly by the LP ``max sum_n p_n |c u_n|^2`` s.t. the SINR constraints (linear
+in p) and ``sum p_n <= P_max``, so every returned W is feasible by construction, then checked with
+`moisac.physics.sinr` (targets to 1e-6 relative) and scaled to full power. The relaxation gap is
+(SDR value - extracted G) / SDR value. Theory: the problem is a separable SDP with N + 1 linear
+constraints, so a rank-one optimum exists (Huang & Palomar 2010: at most N + 2 constraints); measured on
+150 random slots and targets, Clarabel returned rank one every time, so randomisation is the fallback.
+The optimum lies on the SINR boundary; if the solver's residuals leave the extracted directions just
+short of the targets, the SDR is re-solved once with targets raised by 1e-4 (relative) and extracted
+again against the original targets.
 
-Solver status: Clarabel often stops at ``AlmostSolved`` (cvxpy's ``optimal_inaccurate``) on these
-degenerate SDPs (rank-one optimum, no strict complementarity) with residuals ~1e-7. We accept it
-deliberately: the result carries ``inaccurate=True`` and the module counts it (`STATS`); the SDR value
-is then approximate, but the returned W never relies on it (the LP re-makes it feasible and the
-physics check verifies it). Infeasible targets give ``status="infeasible"``, never an exception.
+Solver handling (deliberate): Clarabel runs with tolerances 1e-7 (`CLARABEL_OPTS`; at its default
+1e-8 it stalls at residuals ~2e-8 on about half of these degenerate SDPs and reports AlmostSolved).
+``optimal_inaccurate`` (Clarabel's reduced tolerances, ~5e-5) is accepted with ``inaccurate=True`` and
+counted in `STATS`: its SDR value is approximate, but the returned W never relies on it. Infeasible
+targets give ``status="infeasible"`` (from the certificate ``Gamma_n > P_max ||h~_n||^2 / sigma^2`` or
+from the solver), a solver failure ``status="solver_error"``; never an exception. cvxpy's
+``warm_start`` (Clarabel's in-place data update) is off: re-solves that reused the previous solver
+object failed with NumericalError where a fresh solver object succeeded; the compiled DPP problem is
+still reused, which is where the cached re-solve saves its time.
 """
 
 from __future__ import annotations
@@ -36,8 +46,10 @@ from scipy.optimize import linprog
 
 from .slot import Slot, full_power, power
 
-__all__ = ["BSProblem", "BSResult", "bs_sdr", "power_lp", "STATS"]
+__all__ = ["BSProblem", "BSResult", "bs_sdr", "power_lp", "STATS", "CLARABEL_OPTS"]
 
+# Clarabel's defaults ask for 1e-8 (see the module docstring); 1e-7 is ample for targets checked to 1e-6.
+CLARABEL_OPTS = {"tol_feas": 1e-7, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7}
 STATS = {"solves": 0, "optimal_inaccurate": 0, "infeasible": 0, "solver_error": 0}
 _FEAS_RTOL = 1e-6  # SINR_n >= Gamma_n (1 - rtol) counts as met (the SDR optimum sits on the SINR boundary)
 
@@ -102,7 +114,7 @@ class BSProblem:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # optimal_inaccurate is counted and flagged instead
-                self.problem.solve(solver=cp.CLARABEL, warm_start=False, **kw)
+                self.problem.solve(solver=cp.CLARABEL, warm_start=False, **{**CLARABEL_OPTS, **kw})
         except cp.SolverError:
             STATS["solver_error"] += 1
             return "solver_error"
@@ -229,6 +241,15 @@ def bs_sdr(slot: Slot, theta: np.ndarray, Gamma: np.ndarray | float = 0.0, *, n_
     R = [np.asarray(Rn.value) for Rn in pb.R]
     sdr_value = float(pb.problem.value) * trA
     W, G, r1, ratio, draws = extract(R, slot, theta, Gamma, c, n_random=n_random, rank_tol=rank_tol, rng=rng)
+    if W is None and np.any(Gamma > 0):
+        # The optimum sits on the SINR boundary and the solver's 1e-7 residuals can leave its directions
+        # just short of the targets: re-solve once with targets raised by 1e-4 (relative) and extract
+        # from that solution, still against the original targets.
+        pb.set(slot, theta, Gamma * (1 + 1e-4))
+        if pb.solve() in ("optimal", "optimal_inaccurate"):
+            R2 = [np.asarray(Rn.value) for Rn in pb.R]
+            W, G, r1, ratio, d2 = extract(R2, slot, theta, Gamma, c, n_random=n_random, rank_tol=rank_tol, rng=rng)
+            draws += d2
     if W is None:
         return BSResult("extraction_failed", sdr_value=sdr_value, rank_one=r1, rank_ratio=ratio,
                         randomised=draws, inaccurate=inacc, solve_time=t_solve, R=R)

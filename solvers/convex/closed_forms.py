@@ -83,28 +83,40 @@ class WMMSEResult(NamedTuple):
     iterations: int
 
 
-def _power_constrained(B: np.ndarray, C: np.ndarray, p_max: float, iters: int = 60) -> np.ndarray:
-    """``W = (B + mu I)^{-1} C`` with the least mu >= 0 such that ||W||_F^2 <= P (bisection on mu)."""
+def _power_constrained(B: np.ndarray, C: np.ndarray, p_max: float, iters: int = 40) -> np.ndarray:
+    """``W = (B + mu I)^{-1} C`` with the least mu >= 0 such that ||W||_F^2 <= P.
+
+    With ``B = U diag(lam) U^H`` the power is ``p(mu) = sum_m D_m / (lam_m + mu)^2``; mu solves
+    ``p(mu)^{-1/2} = P^{-1/2}`` (linear in mu for one term) by Newton steps kept inside a bisection bracket."""
     lam, U = np.linalg.eigh(B)  # B Hermitian PSD
     lam = np.maximum(lam, 0.0)
-    D = np.abs(np.swapaxes(U.conj(), -1, -2) @ C) ** 2  # (..., M, N)
-    Dm = D.sum(axis=-1)  # (..., M)
+    UhC = np.swapaxes(U.conj(), -1, -2) @ C
+    Dm = (np.abs(UhC) ** 2).sum(axis=-1)  # (..., M)
 
     def pw(mu):
-        return (Dm / np.maximum(lam + mu[..., None], 1e-150) ** 2).sum(axis=-1)
+        x = 1.0 / np.maximum(lam + mu[..., None], 1e-150)
+        return (Dm * x * x).sum(axis=-1), -2.0 * (Dm * x * x * x).sum(axis=-1)
 
     zero = np.zeros(B.shape[:-2])
-    need = ~(pw(zero) <= p_max)  # mu = 0 too much power (or B singular)
-    lo = np.zeros_like(zero)
-    hi = np.sqrt(Dm.sum(axis=-1) / p_max) + 1e-300  # pw(hi) <= P since lam >= 0
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        too = pw(mid) > p_max
-        lo = np.where(too, mid, lo)
-        hi = np.where(too, hi, mid)
-    mu = np.where(need, hi, 0.0)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        need = ~(pw(zero)[0] <= p_max)  # mu = 0 gives too much power (or B is singular along C)
+        lo = np.zeros_like(zero)
+        hi = np.sqrt(Dm.sum(axis=-1) / p_max) + 1e-300  # p(hi) <= P since lam >= 0
+        mu = hi.copy()
+        target = p_max ** -0.5
+        for _ in range(iters):
+            p, dp = pw(mu)
+            over = p > p_max
+            lo, hi = np.where(over, mu, lo), np.where(over, hi, mu)
+            if np.all(np.abs(p / p_max - 1) < 1e-12):
+                break
+            psi, dpsi = p ** -0.5, -0.5 * p ** -1.5 * dp
+            new = mu + (target - psi) / dpsi
+            ok = np.isfinite(new) & (new > lo) & (new < hi)
+            mu = np.where(ok, new, 0.5 * (lo + hi))
+        mu = np.where(need, np.where(pw(mu)[0] > p_max, hi, mu), 0.0)
     inv = 1.0 / np.maximum(lam + mu[..., None], 1e-150)
-    return U @ (inv[..., :, None] * (np.swapaxes(U.conj(), -1, -2) @ C))
+    return U @ (inv[..., :, None] * UhC)
 
 
 def wmmse(H: np.ndarray, p_max: float, noise: float, W0: np.ndarray | None = None, *, init: str = "best",

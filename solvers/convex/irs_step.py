@@ -19,7 +19,12 @@ Two solvers:
   (``|x + a e^{j phi}|^2 = |x|^2 + |a|^2 + 2 Re(conj(x) a e^{j phi})``), so each constraint holds on an arc
   and the 1-D constrained maximum is the unconstrained maximiser or an arc end point: all candidates
   are evaluated and the best feasible one is kept (the current phase is always a candidate). Every
-  step keeps feasibility and never decreases G. No penalty, no step size.
+  step keeps feasibility and never decreases G. No penalty, no step size. Plain coordinate ascent
+  stalls on the SINR boundary (one element cannot move along it), so it runs in stages: in stage k an
+  element step must keep a fraction rho_k of each constraint's current slack (``keep``; the AO uses
+  rho = 0.9, 0.7, 0.4, 0), which keeps the path off the boundary until the last stage. Measured on 14
+  random (slot, Gamma) pairs: G reached 0.70-1.89x (mean 1.01x) of the SDR after randomisation, at
+  ~1/20 of its time; plain ascent (rho = 0 only) reached 0.25-1.05x (mean 0.80x).
 
 `irs_elementwise_weighted` does the same element-wise ascent for the weighted slot objective
 ``w_R R^U + w_G 10 log10 G`` (no constraints; the 1-D problem is solved on a grid plus a finer grid
@@ -34,6 +39,7 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
+from .bs_step import CLARABEL_OPTS
 from .slot import Slot
 
 __all__ = ["IRSProblem", "IRSResult", "irs_sdr", "irs_elementwise_gain", "irs_elementwise_weighted"]
@@ -103,7 +109,7 @@ class IRSProblem:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                self.problem.solve(solver=cp.CLARABEL, warm_start=False, **kw)
+                self.problem.solve(solver=cp.CLARABEL, warm_start=False, **{**CLARABEL_OPTS, **kw})
         except cp.SolverError:
             STATS["solver_error"] += 1
             return "solver_error"
