@@ -100,6 +100,10 @@ def test_cached_resolve_equals_fresh_problem(rate_points):
     fresh = bs_step.bs_sdr(s, th, Gamma, fresh=True)
     assert cached.sdr_value == pytest.approx(fresh.sdr_value, rel=1e-6)
     assert cached.gain == pytest.approx(fresh.gain, rel=1e-6)
+    W = cached.W
+    c_irs = irs_step.irs_sdr(s, W, Gamma, theta_fallback=th)
+    f_irs = irs_step.irs_sdr(s, W, Gamma, theta_fallback=th, fresh=True)
+    assert c_irs.sdr_value == pytest.approx(f_irs.sdr_value, rel=1e-6)
 
 
 def test_infeasible_targets_give_an_infeasible_result():
@@ -175,6 +179,17 @@ def test_tradeoff_points_are_feasible_and_best_is_best():
     assert tr.curve().shape == (len(tr.points), 2)
     assert tr.points[0].gain == pytest.approx(float(physics.sensing_gain_bound(s.beta_br, s.L, s.M, s.p_max)))
     assert tr.points[1].rate == max(p.rate for p in tr.points)  # the sum-rate end of the curve
+
+
+def test_single_objective_weights_pick_the_closed_form_ends():
+    s = _slots(1, seed=6)[0]
+    comm = SlotWeights.of(SC.with_overrides({"reward.zeta": [1.0, 0.0, 0.0]}))
+    tr = ao.tradeoff(s, comm, taus=(0.5,))
+    assert tr.best.rate == max(p.rate for p in tr.points) and tr.best.label == "sum-rate"
+    sens = SlotWeights.of(SC.with_overrides({"reward.zeta": [0.0, 1.0, 0.0]}))
+    tr = ao.tradeoff(s, sens)
+    assert tr.best.label == "sensing"
+    assert tr.best.gain == pytest.approx(float(physics.sensing_gain_bound(s.beta_br, s.L, s.M, s.p_max)))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -12,6 +12,19 @@ Modules (each problem stated once, in its module docstring):
 * `bench`: ``run()`` prints milliseconds per slot of each step.
 """
 
+from .ao import TradeOff, ao_gain, ao_sum_rate, ao_weighted, tradeoff
+from .bounds import episode_bounds, episode_draws, sensing_bound, sum_rate_bound, sum_rate_bound_slot
+from .bs_step import BSResult, bs_sdr
+from .closed_forms import mrt, sensing_closed_form, water_filling, wmmse, zero_forcing
+from .irs_step import IRSResult, irs_elementwise_gain, irs_elementwise_weighted, irs_sdr
 from .slot import Slot, SlotWeights, slot_from_scenario
+from .trajectories import METHODS, EpisodeConfig, run_episode
 
-__all__ = ["Slot", "SlotWeights", "slot_from_scenario"]
+__all__ = [
+    "Slot", "SlotWeights", "slot_from_scenario",
+    "BSResult", "bs_sdr", "IRSResult", "irs_sdr", "irs_elementwise_gain", "irs_elementwise_weighted",
+    "sensing_closed_form", "mrt", "zero_forcing", "wmmse", "water_filling",
+    "ao_gain", "ao_sum_rate", "ao_weighted", "tradeoff", "TradeOff",
+    "sensing_bound", "sum_rate_bound", "sum_rate_bound_slot", "episode_draws", "episode_bounds",
+    "METHODS", "EpisodeConfig", "run_episode",
+]

@@ -10,11 +10,15 @@ each solved by AO (`ao_gain`): the BS step (`bs_step.bs_sdr`, SDR + extraction) 
 accepted only if it is feasible and does not lower G, so the recorded G history never decreases.
 
 `tradeoff` sweeps Gamma = tau * SINR^rate, where SINR^rate is the per-user SINR of the sum-rate point
-(`ao_sum_rate`: WMMSE and element-wise phases alternating); tau runs from 1 downwards, so every
-target is feasible (the previous point meets it) and each AO warm-starts from the previous one. The
-curve's end points are the sum-rate point (tau = 1 side) and the closed-form sensing optimum
-(Gamma = 0). The point of the curve with the largest f is then polished by `ao_weighted`
-(element-wise phases for f, then the BS SDR with Gamma = the current SINRs: neither lowers f).
+(`ao_sum_rate`: WMMSE and element-wise phases alternating; targets below 1e-3 become 0). tau runs
+downwards from below 1 (default 0.9, 0.6, 0.3, 0.1; tau = 1 itself is degenerate: the sum-rate point
+is on the boundary of the SINR region, so P(SINR^rate) has no interior and the SDR fails
+numerically), so every target is feasible (the previous point meets it) and each AO warm-starts from
+the previous point. The curve's end points are the sum-rate point and the closed-form sensing optimum
+(Gamma = 0). Because the targets fix every user's SINR while f only sees their sum, the curve's best
+f is then improved by `ao_weighted` (element-wise phases for f, then the BS SDR with Gamma = the
+current SINRs: neither lowers f), started from the best curve point and from the sum-rate point
+(measured: the latter usually ends higher).
 """
 
 from __future__ import annotations

@@ -42,7 +42,7 @@ def _med(x) -> str:
     return f"{statistics.median(x):8.2f}"
 
 
-def run(slots: int = 6, seed: int = 0, episode_slots: int = 10) -> None:
+def run(slots: int = 8, seed: int = 0, episode_slots: int = 10) -> None:
     """Print the benchmark (about 30-60 s on one core)."""
     sc = Scenario()
     w = SlotWeights.of(sc)
@@ -79,9 +79,10 @@ def run(slots: int = 6, seed: int = 0, episode_slots: int = 10) -> None:
     irs_step.IRSProblem(sc.L, sc.N)
     for tau in (0.5, 0.9):
         t_sdr, t_fast, ratio, gap, irs_fresh = [], [], [], [], []
-        for k, (s, W, th, _, _) in enumerate(data):
-            sinr = s.sinr(W, th)
+        for k, (s, W_rate, th, _, _) in enumerate(data):
+            sinr = s.sinr(W_rate, th)
             Gamma = np.where(tau * sinr >= 1e-3, tau * sinr, 0.0)
+            W = bs_step.bs_sdr(s, th, Gamma).W  # as inside the AO: the IRS step follows a BS step
             a, rs = _ms(lambda: irs_step.irs_sdr(s, W, Gamma, theta_fallback=th))
             b, rf = _ms(lambda: irs_step.irs_elementwise_gain(s, W, th, Gamma, keep=ao.FAST_KEEP), reps=3)
             t_sdr.append(a)
@@ -99,31 +100,33 @@ def run(slots: int = 6, seed: int = 0, episode_slots: int = 10) -> None:
               f"SDR-randomised: median {statistics.median(ratio):.3f} (min {min(ratio):.3f}, max {max(ratio):.3f}); "
               f"fast / SDR bound: median {statistics.median(gap):.3f} (min {min(gap):.3f})")
 
-    t_full, t_sdr_ao, t_ep, better = [], [], [], []
+    t_full, t_sdr_ao, t_ep, better, eps_ratio = [], [], [], [], []
     cfg = EpisodeConfig()
     for k, (s, *_rest) in enumerate(data):
         a, tr = _ms(lambda: ao.tradeoff(s, w))
         t_full.append(a)
         t_ep.append(_ms(lambda: ao.tradeoff(s, w, taus=cfg.taus, max_iter=cfg.max_iter))[0])
-        if k < 2:
+        if k < 3:
             b, tr2 = _ms(lambda: ao.tradeoff(s, w, irs="sdr"))
             t_sdr_ao.append(b)
             better.append(tr.best.value - tr2.best.value)
+            eps_ratio += [p.gain / q.gain for p, q in zip(tr.points[2:], tr2.points[2:]) if p.tau == q.tau]
     print(f"{'full AO sweep (4 taus, fast IRS, polish)':46s} {_med(t_full):>14s}")
     print(f"{'episode AO sweep (EpisodeConfig)':46s} {_med(t_ep):>14s}")
-    print(f"{'full AO sweep with the IRS SDR step (2 slots)':46s} {_med(t_sdr_ao):>14s}"
-          f"   f(fast) - f(SDR) = {', '.join(f'{x:+.3f}' for x in better)}")
+    print(f"{'full AO sweep with the IRS SDR step (3 slots)':46s} {_med(t_sdr_ao):>14s}"
+          f"   best f(fast) - f(SDR) = {', '.join(f'{x:+.3f}' for x in better)}")
+    print(f"  eps points, G(fast AO) / G(SDR AO): median {statistics.median(eps_ratio):.3f} "
+          f"(min {min(eps_ratio):.3f}, max {max(eps_ratio):.3f}, {len(eps_ratio)} points)")
 
     sc_ep = sc.with_overrides({"horizon.slots": episode_slots})
     for method in ("ao-greedy", "ao-hover"):
         a, ep = _ms(lambda: run_episode(method, sc_ep, seed=0, channel_knowledge="full"))
         print(f"{method + f' episode, full knowledge, T={episode_slots}':46s} {a / episode_slots:>14.2f}"
               f"   (mean R {ep['rate'].mean():.2f}, G {ep['gain_db'].mean():.1f} dB)")
-    st = bs_step.STATS
-    print(f"\nBS solves {st['solves']}: optimal_inaccurate {st['optimal_inaccurate']} (accepted, flagged), "
-          f"infeasible {st['infeasible']}, solver_error {st['solver_error']}; IRS solves "
-          f"{irs_step.STATS['solves']}: optimal_inaccurate {irs_step.STATS['optimal_inaccurate']}")
-
+    for name, st in (("BS", bs_step.STATS), ("IRS", irs_step.STATS)):
+        print(f"{name} SDR solves {st['solves']}: optimal_inaccurate {st['optimal_inaccurate']} (accepted, flagged), "
+              f"retried after a solver failure {st['retried']}, solver_error {st['solver_error']}, "
+              f"infeasible {st['infeasible']}")
 
 if __name__ == "__main__":
     run()

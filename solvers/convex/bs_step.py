@@ -29,7 +29,8 @@ Solver handling (deliberate): Clarabel runs with tolerances 1e-7 (`CLARABEL_OPTS
 ``optimal_inaccurate`` (Clarabel's reduced tolerances, ~5e-5) is accepted with ``inaccurate=True`` and
 counted in `STATS`: its SDR value is approximate, but the returned W never relies on it. Infeasible
 targets give ``status="infeasible"`` (from the certificate ``Gamma_n > P_max ||h~_n||^2 / sigma^2`` or
-from the solver), a solver failure ``status="solver_error"``; never an exception. cvxpy's
+from the solver); a solver failure is retried with `RETRY_OPTS` and only then gives
+``status="solver_error"``; never an exception. cvxpy's
 ``warm_start`` (Clarabel's in-place data update) is off: re-solves that reused the previous solver
 object failed with NumericalError where a fresh solver object succeeded; the compiled DPP problem is
 still reused, which is where the cached re-solve saves its time.
@@ -50,7 +51,28 @@ __all__ = ["BSProblem", "BSResult", "bs_sdr", "power_lp", "STATS", "CLARABEL_OPT
 
 # Clarabel's defaults ask for 1e-8 (see the module docstring); 1e-7 is ample for targets checked to 1e-6.
 CLARABEL_OPTS = {"tol_feas": 1e-7, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7}
-STATS = {"solves": 0, "optimal_inaccurate": 0, "infeasible": 0, "solver_error": 0}
+# On a Clarabel failure (NumericalError / InsufficientProgress, which cvxpy raises as SolverError) the
+# solve is retried with these settings in turn; measured: a stronger static regularisation rescues
+# the IRS-SDR failures we met. Only after the last one is the result "solver_error".
+RETRY_OPTS = ({"static_regularization_constant": 1e-7}, {"max_step_fraction": 0.95, "equilibrate_enable": False})
+STATS = {"solves": 0, "optimal_inaccurate": 0, "infeasible": 0, "solver_error": 0, "retried": 0}
+
+
+def solve_clarabel(problem: cp.Problem, stats: dict, **kw) -> str:
+    """Solve with Clarabel (`CLARABEL_OPTS`, no warm start), retrying with `RETRY_OPTS` on failure;
+    returns cvxpy's status, or "solver_error" instead of raising. Counts into ``stats``."""
+    stats["solves"] += 1
+    for k, extra in enumerate(({},) + RETRY_OPTS):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # optimal_inaccurate is counted and flagged instead
+                problem.solve(solver=cp.CLARABEL, warm_start=False, **{**CLARABEL_OPTS, **extra, **kw})
+            return problem.status
+        except cp.SolverError:
+            if k < len(RETRY_OPTS):
+                stats["retried"] += 1
+    stats["solver_error"] += 1
+    return "solver_error"
 _FEAS_RTOL = 1e-6  # SINR_n >= Gamma_n (1 - rtol) counts as met (the SDR optimum sits on the SINR boundary)
 
 
@@ -109,16 +131,8 @@ class BSProblem:
         return c, trA
 
     def solve(self, **kw) -> str:
-        """Re-solve with Clarabel; returns cvxpy's status ("solver_error" instead of raising)."""
-        STATS["solves"] += 1
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # optimal_inaccurate is counted and flagged instead
-                self.problem.solve(solver=cp.CLARABEL, warm_start=False, **{**CLARABEL_OPTS, **kw})
-        except cp.SolverError:
-            STATS["solver_error"] += 1
-            return "solver_error"
-        return self.problem.status
+        """Re-solve with Clarabel (`solve_clarabel`); returns cvxpy's status, never raises."""
+        return solve_clarabel(self.problem, STATS, **kw)
 
 
 _PROBLEMS: dict[tuple[int, int], BSProblem] = {}

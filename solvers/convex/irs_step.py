@@ -33,18 +33,17 @@ around its best point, the current phase included): the sum-rate end of the AO u
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
 
-from .bs_step import CLARABEL_OPTS
+from .bs_step import solve_clarabel
 from .slot import Slot
 
 __all__ = ["IRSProblem", "IRSResult", "irs_sdr", "irs_elementwise_gain", "irs_elementwise_weighted"]
 
-STATS = {"solves": 0, "optimal_inaccurate": 0, "infeasible": 0, "solver_error": 0}
+STATS = {"solves": 0, "optimal_inaccurate": 0, "infeasible": 0, "solver_error": 0, "retried": 0}
 _FEAS_RTOL = 1e-6  # as in bs_step
 
 
@@ -105,15 +104,8 @@ class IRSProblem:
         return scale
 
     def solve(self, **kw) -> str:
-        STATS["solves"] += 1
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                self.problem.solve(solver=cp.CLARABEL, warm_start=False, **{**CLARABEL_OPTS, **kw})
-        except cp.SolverError:
-            STATS["solver_error"] += 1
-            return "solver_error"
-        return self.problem.status
+        """Re-solve with Clarabel (`solve_clarabel`); returns cvxpy's status, never raises."""
+        return solve_clarabel(self.problem, STATS, **kw)
 
 
 _PROBLEMS: dict[tuple[int, int], IRSProblem] = {}
