@@ -27,8 +27,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from moisac import physics
-
 from .bs_step import _FEAS_RTOL, bs_sdr
 from .closed_forms import sensing_closed_form, wmmse
 from .irs_step import irs_elementwise_gain, irs_elementwise_weighted, irs_sdr
@@ -178,7 +176,8 @@ class TradeOff:
 
 
 def tradeoff(slot: Slot, weights: SlotWeights, *, taus=(0.9, 0.6, 0.3, 0.1), irs: str = "fast", max_iter: int = 3,
-             warm: TradeOff | None = None, polish: bool = True, gamma_floor: float = 1e-3, rng: np.random.Generator | None = None) -> TradeOff:
+             warm: TradeOff | None = None, polish: bool = True, gamma_floor: float = 1e-3,
+             rng: np.random.Generator | None = None) -> TradeOff:
     """The epsilon-constraint sweep of one slot (module docstring). ``warm``: the previous slot's result."""
     Ws, ths = sensing_closed_form(slot)
     points = [_point(slot, Ws, ths, weights, "sensing", Gamma=np.zeros(slot.N), tau=0.0)]
@@ -186,7 +185,8 @@ def tradeoff(slot: Slot, weights: SlotWeights, *, taus=(0.9, 0.6, 0.3, 0.1), irs
         starts = [ths] + ([warm.theta_rate] if warm is not None else [])
         best_r = None
         for th0 in starts:
-            W, th, _ = ao_sum_rate(slot, th0, W0=warm.W_rate if (warm is not None and th0 is not ths) else None)
+            W0 = warm.W_rate if (warm is not None and th0 is not ths) else None
+            W, th, _ = ao_sum_rate(slot, th0, W0=W0)
             cand = _point(slot, W, th, weights, "sum-rate", tau=1.0)
             if best_r is None or cand.rate > best_r.rate:
                 best_r = cand
