@@ -73,11 +73,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     Writes spec.json, episodes.csv, eval.csv and checkpoint.pt into --out; run the same command again
     to resume a killed job from its last checkpoint."""
-    from solvers.drl.presets import PRESETS
+    from solvers import api
     from solvers.drl.train import CheckpointError, TrainingDiverged, make_spec, train
 
-    if args.algo not in PRESETS:
-        raise ConfigError("--algo", args.algo, f"one of {sorted(PRESETS)}")
+    if args.algo not in api.METHODS:
+        raise ConfigError("--algo", args.algo, f"one of {list(api.METHODS)}")
+    if api.family(args.algo) != "drl":
+        return _run_baseline(args)
     if args.episodes < 1:
         raise ConfigError("--episodes", args.episodes, "an integer >= 1")
     if args.seeds < 1:
@@ -101,12 +103,41 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"moisac: training stopped: {e}", file=sys.stderr)
         return 1
     last = [r for r in res["eval"] if r["episode"] == max(x["episode"] for x in res["eval"])]
-    print(f"{args.algo}: {args.episodes} episodes x {spec.K} agent(s) -> {res['out']}")
+    _print_eval(args.algo, f"{args.episodes} training episodes", spec.K, res["out"], last)
+    return 0
+
+
+def _run_baseline(args: argparse.Namespace) -> int:
+    """Methods that do not learn (the per-slot convex baselines, the sensing optimum): evaluation episodes."""
+    import json
+    from pathlib import Path
+
+    from solvers import api
+    from solvers.drl.train import EVAL_FIELDS, _atomic_write, _write_csv
+
+    sc = _scenario(args)
+    if args.hp:
+        raise ConfigError("--hp", args.hp, f"no hyperparameters: {args.algo} does not learn")
+    seeds = tuple(range(args.seed, args.seed + args.seeds))
+    job = api.Job(args.algo, (sc,) * len(seeds), seeds, eval_episodes=args.eval_episodes, knowledge=args.knowledge)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = api.run(job, out, progress=not args.quiet)
+    spec = {"method": args.algo, "seeds": list(seeds), "eval_episodes": args.eval_episodes,
+            "knowledge": args.knowledge, "scenario": sc.to_dict()}
+    _atomic_write(out / "spec.json", lambda f: f.write(json.dumps(spec, indent=1).encode()))
+    _write_csv(out / "eval.csv", EVAL_FIELDS, res["eval"])
+    _print_eval(args.algo, f"{args.eval_episodes} evaluation episode(s) ({args.knowledge} channel knowledge)",
+                len(seeds), str(out), res["eval"])
+    return 0
+
+
+def _print_eval(method: str, what: str, K: int, out: str, rows: list[dict]) -> None:
+    print(f"{method}: {what} x {K} seed(s) -> {out}")
     print(f"{'seed':>6}{'eval return':>13}{'rate':>8}{'G dB':>9}{'energy J':>10}{'penalties':>11}")
-    for r in last:
+    for r in rows:
         print(f"{r['seed']:>6}{r['return']:>13.1f}{r['rate']:>8.3f}{r['gain_db']:>9.2f}{r['energy']:>10.2f}"
               f"{r['penalties']:>11.1f}")
-    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -120,10 +151,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario override, repeatable: --set bs.power_dbm=35 --set uav.altitude=60")
     d.set_defaults(func=_cmd_demo)
 
-    t = sub.add_parser("train", help="train a DRL method (GDMDDPG, its ablations, DDPG, SAC, ...)",
+    t = sub.add_parser("train", help="train a DRL method, or run a baseline's evaluation episodes",
                        description=_cmd_train.__doc__)
     t.add_argument("--algo", required=True, metavar="METHOD",
-                   help="ddpg | sac | gdm-ddpg | gdm-ddpg+np | gdmddpg | comm-only | sens-only | random")
+                   help="DRL: ddpg | sac | gdm-ddpg | gdm-ddpg+np | gdmddpg | comm-only | sens-only | random; "
+                        "per-slot convex baselines (no training, evaluation episodes only): ao-hover | ao-greedy; "
+                        "closed form: sensing-optimal")
+    t.add_argument("--knowledge", default="full", choices=["full", "los"],
+                   help="convex baselines: solve on the slot's full channel or on its LoS part only (default full)")
     t.add_argument("--episodes", type=int, default=200, help="training episodes (default 200; the paper: 4500)")
     t.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     t.add_argument("--seeds", type=int, default=1, help="number of agents/seeds trained at once (default 1)")
