@@ -271,3 +271,25 @@ def test_per_agent_learning_rates_and_schedules_equal_single_runs(tmp_path):
                        tmp_path / f"s{k}", progress=False)
         np.testing.assert_allclose(_rows(batched)[k::2], _rows(single), rtol=1e-9, atol=1e-9)
     assert not np.allclose(_rows(batched)[0::2], _rows(batched)[1::2])
+
+
+def test_batched_adam_equals_torch_adam_per_agent():
+    """K agents' parameters with K learning rates: each slice follows torch.optim.Adam with its own rate."""
+    from solvers.drl.optim import BatchedAdam
+
+    gen = torch.Generator().manual_seed(0)
+    w = torch.randn(3, 5, 4, dtype=torch.float64, generator=gen)
+    lrs = [1e-3, 1e-2, 5e-4]
+    p = torch.nn.Parameter(w.clone())
+    opt = BatchedAdam([p], lrs)
+    ref = [torch.nn.Parameter(w[k].clone()) for k in range(3)]
+    ropt = [torch.optim.Adam([ref[k]], lr=lrs[k]) for k in range(3)]
+    for _ in range(20):
+        g = torch.randn(3, 5, 4, dtype=torch.float64, generator=gen)
+        p.grad = g.clone()
+        opt.step()
+        for k in range(3):
+            ref[k].grad = g[k].clone()
+            ropt[k].step()
+    for k in range(3):
+        assert torch.allclose(p[k], ref[k], rtol=0, atol=1e-14)

@@ -33,18 +33,24 @@ class BatchedAdam:
 
     @torch.no_grad()
     def step(self) -> None:
+        """One Adam step on every parameter with a gradient, as a few multi-tensor (foreach) kernels."""
         self.t += 1
         c1 = 1 - self.b1 ** self.t
         c2 = 1 - self.b2 ** self.t
-        for p, m, v in zip(self.params, self.m, self.v):
-            if p.grad is None:
-                continue
-            g = p.grad
-            m.mul_(self.b1).add_(g, alpha=1 - self.b1)  # m_t = b1 m + (1 - b1) g
-            v.mul_(self.b2).addcmul_(g, g, value=1 - self.b2)  # v_t = b2 v + (1 - b2) g^2
-            denom = (v / c2).sqrt_().add_(self.eps)
-            step = self.lr.view((-1,) + (1,) * (p.dim() - 1)) / c1
-            p.addcdiv_(m * step, denom, value=-1.0)  # p -= lr m_hat / (sqrt(v_hat) + eps)
+        live = [i for i, p in enumerate(self.params) if p.grad is not None]
+        ps = [self.params[i] for i in live]
+        gs = [p.grad for p in ps]
+        ms = [self.m[i] for i in live]
+        vs = [self.v[i] for i in live]
+        torch._foreach_lerp_(ms, gs, 1 - self.b1)  # m_t = b1 m + (1 - b1) g
+        torch._foreach_mul_(vs, self.b2)
+        torch._foreach_addcmul_(vs, gs, gs, value=1 - self.b2)  # v_t = b2 v + (1 - b2) g^2
+        denom = torch._foreach_div(vs, c2)
+        torch._foreach_sqrt_(denom)
+        torch._foreach_add_(denom, self.eps)  # sqrt(v_hat) + eps
+        upd = torch._foreach_div(ms, denom)
+        for p, u in zip(ps, upd):  # p -= lr_k m_hat / (sqrt(v_hat) + eps), lr_k per agent
+            p.sub_(u.mul_(self.lr.view((-1,) + (1,) * (p.dim() - 1)) / c1))
 
     def state_dict(self) -> dict:
         return {"t": self.t, "m": [x.clone() for x in self.m], "v": [x.clone() for x in self.v], "lr": self.lr.clone()}
