@@ -1,0 +1,177 @@
+"""Benchmarks: ``python -m moisac.bench <what>``. They print numbers; they assert nothing about time.
+
+Subcommands (each one a ``_cmd_<name>`` function registered in `_COMMANDS`; `train` and `convex` are
+meant to join `physics` there):
+
+* ``physics``: slot evaluations per second of the batched physics at the paper's sizes
+  (M = 4, N = 3, L = 16, ``Scenario()``). One slot evaluation is ``channels`` (with its random NLoS
+  draw) + ``composite_channel`` + ``sum_rate`` + ``beampattern_gain`` for a random UAV position, a
+  random full-power W (||W||_F^2 = P_max) and random phases theta. It times, in the same run and on the
+  same inputs: the fused batched kernel ``slot_objectives`` (with its default threads and with one),
+  the batched composition of the public functions, and a per-slot Python loop over the public
+  functions, one slot per call (the baseline); it checks that all of them give the same numbers.
+  Rates are slots per second including the random NLoS draw; the machine's load average is printed
+  because other processes change them a lot on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+
+__all__ = ["main"]
+
+
+def _cores() -> tuple[int, int]:
+    """(usable cores of this process, cores of the machine)."""
+    total = os.cpu_count() or 1
+    try:
+        return len(os.sched_getaffinity(0)), total
+    except AttributeError:  # pragma: no cover - not Linux
+        return total, total
+
+
+def _loadavg() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except (AttributeError, OSError):  # pragma: no cover - not Unix
+        return "n/a"
+
+
+def _best_median(rates: Sequence[float]) -> tuple[float, float]:
+    return max(rates), statistics.median(rates)
+
+
+# ----------------------------------------------------------------------------------------------
+# physics
+# ----------------------------------------------------------------------------------------------
+
+
+def _physics_inputs(sc, B: int, seed: int):
+    """B random slots: UAV positions in the area at the UAV altitude, full-power W, phases in [0, 2 pi)."""
+    rng = np.random.default_rng(seed)
+    q_r = np.empty((B, 3))
+    q_r[:, 0] = rng.uniform(0.0, sc.geometry.x_max, B)
+    q_r[:, 1] = rng.uniform(0.0, sc.geometry.y_max, B)
+    q_r[:, 2] = sc.uav.altitude
+    W = rng.standard_normal((B, sc.M, sc.N)) + 1j * rng.standard_normal((B, sc.M, sc.N))
+    W *= np.sqrt(sc.bs.p_max / (np.abs(W) ** 2).sum(axis=(-2, -1), keepdims=True))
+    theta = rng.uniform(0.0, 2.0 * np.pi, (B, sc.L))
+    return q_r, W, theta
+
+
+def _cmd_physics(args: argparse.Namespace) -> int:
+    from . import physics as ph
+    from .scenario import Scenario
+
+    sc = Scenario()
+    noise = sc.channel.noise_power
+    B, n_loop, reps = args.batch, args.loop, args.repeat
+    if B < 1 or n_loop < 1 or reps < 1:
+        print("moisac.bench physics: --batch, --loop and --repeat must be >= 1", file=sys.stderr)
+        return 2
+    t_start = time.perf_counter()
+    q_r, W, theta = _physics_inputs(sc, B, args.seed)
+    usable, total = _cores()
+    threads = args.threads
+
+    def fused(rng, threads=threads):
+        return ph.slot_objectives(sc, q_r, rng, theta, W, noise, threads=threads)
+
+    def composed(rng):
+        ch = ph.channels(sc, q_r, rng)
+        H = ph.composite_channel(ch.h_bu, ch.h_ru, theta, ch.H_br)
+        return ph.sum_rate(H, W, noise), ph.beampattern_gain(ch.b, theta, ch.H_br, W)
+
+    def loop(rng, n):
+        rate, gain = np.empty(n), np.empty(n)
+        for i in range(n):
+            ch = ph.channels(sc, q_r[i], rng)
+            H = ph.composite_channel(ch.h_bu, ch.h_ru, theta[i], ch.H_br)
+            rate[i] = ph.sum_rate(H, W[i], noise)
+            gain[i] = ph.beampattern_gain(ch.b, theta[i], ch.H_br, W[i])
+        return rate, gain
+
+    def timed(f: Callable[[], object], n: int) -> list[float]:
+        out = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            f()
+            out.append(n / (time.perf_counter() - t0))
+        return out
+
+    print(f"moisac.bench physics: M={sc.M} N={sc.N} L={sc.L}, batch {B} slots, loop {n_loop} slots, "
+          f"{reps} repetitions (rates: best / median)")
+    print(f"machine: {usable} usable of {total} cores ({platform.machine()}, {platform.processor() or 'cpu'}), "
+          f"Python {platform.python_version()}, numpy {np.__version__}; "
+          f"load average {_loadavg()}")
+
+    # Same numbers from all three (the same seed gives the same NLoS draws slot by slot).
+    n_chk = min(n_loop, B)
+    r_f, g_f = fused(np.random.default_rng(args.seed + 1))
+    r_c, g_c = composed(np.random.default_rng(args.seed + 1))
+    r_l, g_l = loop(np.random.default_rng(args.seed + 1), n_chk)
+    err = max(float(np.max(np.abs(a - b) / np.abs(b))) for a, b in
+              ((r_f, r_c), (g_f, g_c), (r_f[:n_chk], r_l), (g_f[:n_chk], g_l)))
+    print(f"check: fused == composed == loop, max relative difference {err:.1e}"
+          + ("" if err < 1e-10 else "  <-- MISMATCH"))
+
+    nthreads = threads if threads is not None else ph._CPUS
+    rows = []
+    rows.append((f"fused batched, {nthreads} thread{'s' * (nthreads != 1)} (slot_objectives)",
+                 timed(lambda: fused(np.random.default_rng(1)), B)))
+    if nthreads != 1:
+        rows.append(("fused batched, 1 thread", timed(lambda: fused(np.random.default_rng(1), 1), B)))
+    if not args.no_composed:
+        rows.append(("composed batched (public functions)",
+                     timed(lambda: composed(np.random.default_rng(1)), B)))
+    rows.append(("per-slot loop (public functions)", timed(lambda: loop(np.random.default_rng(1), n_loop), n_loop)))
+    loop_best, loop_med = _best_median(rows[-1][1])
+    print(f"{'':46}{'best slots/s':>14}{'median slots/s':>16}{'x loop (best)':>15}{'x loop (median)':>17}")
+    for name, rates in rows:
+        best, med = _best_median(rates)
+        print(f"{name:46}{best:14,.0f}{med:16,.0f}{best / loop_best:15,.1f}{med / loop_med:17,.1f}")
+    print(f"total {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# CLI
+# ----------------------------------------------------------------------------------------------
+
+
+def _add_physics(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("physics", help="slot evaluations per second of the batched physics vs a per-slot loop",
+                       description=__doc__.split("* ``physics``: ")[1].split("\n\n")[0].replace("\n  ", " "))
+    p.add_argument("--batch", type=int, default=100_000, help="slots per batched call (default 100000)")
+    p.add_argument("--loop", type=int, default=2_000, help="slots of the per-slot loop (default 2000)")
+    p.add_argument("--repeat", type=int, default=5, help="timed repetitions of each (default 5)")
+    p.add_argument("--threads", type=int, default=None, help="threads of the fused kernel (default: usable cores)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random inputs (default 0)")
+    p.add_argument("--no-composed", action="store_true", help="skip the batched composition of the public functions")
+    p.set_defaults(func=_cmd_physics)
+
+
+# One entry per subcommand: a function that adds its parser (with func=...) to the subparsers.
+_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_physics]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m moisac.bench",
+                                     description="moisac benchmarks (they print numbers, they assert nothing).")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for add in _COMMANDS:
+        add(sub)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
