@@ -1,0 +1,179 @@
+"""Where jobs run: in this process, on a local process pool, or on a Ray cluster.
+
+Every backend runs the same function, `execute_job(payload)`, which calls `solvers.api.run` for one
+batched job in its own directory and returns everything the runner stores (rows, the DRL evaluation
+curve, UAV trajectories when asked) as plain data. The runner, in the main process, writes what comes
+back; workers write nothing but the solver's own files (DRL checkpoints, so a killed job resumes).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+from typing import Any, Iterator
+
+__all__ = ["execute_job", "make_executor", "InlineExecutor", "PoolExecutor", "RayExecutor"]
+
+
+def _limit_threads(threads: int | None) -> None:
+    if threads:
+        os.environ.setdefault("OMP_NUM_THREADS", str(threads))
+        os.environ.setdefault("MKL_NUM_THREADS", str(threads))
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+def _read_eval_csv(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    ints = ("episode", "agent", "seed")
+    return [{k: (int(v) if k in ints else float(v)) for k, v in r.items()} for r in rows]
+
+
+def _trajectories(job, out: Path) -> list[list[list[float]]]:
+    """UAV positions (start, then after each slot) of evaluation episode 0 of every agent."""
+    import numpy as np
+
+    from solvers import api
+
+    fam = api.family(job.method)
+    seeds = [api.eval_seed(s, 0) for s in job.seeds]
+    paths = []
+    if fam == "drl":
+        from solvers.drl.train import load_agent, rollout
+
+        spec, agent = load_agent(out, device=job.device)
+        r = rollout(agent, spec, seeds=seeds)
+        for k in range(len(job.seeds)):
+            paths.append(np.vstack([r["start"][k][None], r["position"][:, k]]).tolist())
+    elif fam == "convex":
+        from solvers.convex import run_episode
+
+        for sc, s in zip(job.scenarios, seeds):
+            ep = run_episode(job.method, sc, s, channel_knowledge=job.knowledge)
+            paths.append(np.vstack([ep["start"][None], ep["position"]]).tolist())
+    else:
+        from moisac.env import IRSISACEnv
+        from solvers.heuristic import SensingOptimalPolicy
+
+        for sc, s in zip(job.scenarios, seeds):
+            env, pol = IRSISACEnv(sc), SensingOptimalPolicy(sc)
+            obs, info = env.reset(seed=s)
+            pos = [np.asarray(info["position"], float)]
+            for _ in range(sc.horizon.slots):
+                obs, _, _, _, info = env.step(pol(obs)[0].astype(np.float32))
+                pos.append(np.asarray(info["position"], float))
+            paths.append(np.array(pos).tolist())
+    return paths
+
+
+def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
+    """Run one batched job (payload: job, out, runs, trajectory, threads, progress); return its data."""
+    from solvers import api
+
+    _limit_threads(payload.get("threads"))
+    job, out = payload["job"], Path(payload["out"])
+    out.mkdir(parents=True, exist_ok=True)
+    res = api.run(job, out, progress=payload.get("progress", False))
+    data = {"runs": list(payload["runs"]), "method": job.method, "episodes": res["episodes"], "eval": res["eval"],
+            "eval_curve": _read_eval_csv(out / "eval.csv") if api.family(job.method) == "drl" else [],
+            "trajectories": _trajectories(job, out) if payload.get("trajectory") else None}
+    return data
+
+
+# ----------------------------------------------------------------------------------------------
+# Backends: map(payloads) yields (index, result or None, error or None) as jobs finish
+# ----------------------------------------------------------------------------------------------
+
+
+class InlineExecutor:
+    """One job after another in this process (--workers 1): no start-up cost, easy to debug."""
+
+    def map(self, payloads: list[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
+        for i, p in enumerate(payloads):
+            try:
+                yield i, execute_job(p), None
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except Exception as e:  # one failed job must not stop the others
+                yield i, None, e
+
+    def close(self) -> None:
+        pass
+
+
+def _init_worker(threads: int) -> None:
+    _limit_threads(threads)
+
+
+class PoolExecutor:
+    """A local pool of `workers` processes (spawned), each with one torch thread so that they do not
+    oversubscribe the cores."""
+
+    def __init__(self, workers: int):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                        initializer=_init_worker, initargs=(1,))
+
+    def map(self, payloads: list[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
+        from concurrent.futures import as_completed
+
+        futs = {self.pool.submit(execute_job, {**p, "threads": 1, "progress": False}): i for i, p in enumerate(payloads)}
+        for f in as_completed(futs):
+            e = f.exception()
+            yield futs[f], (None if e else f.result()), e
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayExecutor:
+    """The same jobs as Ray tasks (one CPU each). ``address=None`` starts a local Ray instance of
+    `workers` CPUs; ``"auto"`` or ``"ray://host:10001"`` joins a cluster. On a multi-node cluster put
+    the cache on a shared file system so that a killed DRL job can resume from its checkpoint; the
+    results themselves come back to this process and are written here."""
+
+    def __init__(self, address: str | None = None, workers: int = 1):
+        try:
+            import ray
+        except ImportError:
+            from moisac.scenario import ConfigError
+
+            raise ConfigError("--backend", "ray", "an installed Ray (pip install 'moisac[ray]')") from None
+        self.ray = ray
+        if not ray.is_initialized():
+            kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            if address is None:
+                kw["num_cpus"] = max(1, workers)
+            ray.init(address=address, **kw)
+        self.remote = ray.remote(num_cpus=1, max_retries=0)(execute_job)
+
+    def map(self, payloads: list[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
+        refs = {self.remote.remote({**p, "threads": 1, "progress": False}): i for i, p in enumerate(payloads)}
+        while refs:
+            done, _ = self.ray.wait(list(refs), num_returns=1)
+            for r in done:
+                i = refs.pop(r)
+                try:
+                    yield i, self.ray.get(r), None
+                except Exception as e:
+                    yield i, None, e
+
+    def close(self) -> None:
+        pass
+
+
+def make_executor(backend: str = "local", workers: int = 1, address: str | None = None):
+    if backend == "ray":
+        return RayExecutor(address, workers)
+    if backend != "local":
+        from moisac.scenario import ConfigError
+
+        raise ConfigError("--backend", backend, "local or ray")
+    return InlineExecutor() if workers <= 1 else PoolExecutor(workers)

@@ -1,0 +1,123 @@
+"""Running a study: expand, skip what is done, recover what finished, batch the rest, store results.
+
+`run_study(spec)` is safe to kill at any moment and to run again: a run is done once its `done`
+marker exists; a job that finished before the kill fills in its runs from its job.json; a DRL job that
+was cut short resumes from its checkpoint in its job directory (the same runs give the same job key,
+hence the same directory), so the final numbers equal those of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .cache import Cache
+from .expand import JobPlan, Run, expand, group, unique
+from .schema import Spec
+
+__all__ = ["default_cache", "StudyPlan", "plan_study", "run_study", "RunSummary"]
+
+
+def default_cache(spec: Spec, root: str | Path | None = None) -> Path:
+    """results/<study>/ unless a cache root is given (then that folder itself holds runs/ and jobs/)."""
+    return Path(root) if root is not None else Path("results") / spec.name
+
+
+@dataclass
+class StudyPlan:
+    spec: Spec
+    cache: Cache
+    runs: list[Run]  # every (method, point, seed), duplicates included
+    unique: list[Run]
+    done: list[Run]
+    pending: list[Run]
+
+
+def plan_study(spec: Spec, cache_root: str | Path | None = None) -> StudyPlan:
+    cache = Cache(default_cache(spec, cache_root))
+    runs = expand(spec)
+    uniq = unique(runs)
+    done = [r for r in uniq if cache.done(r.key)]
+    pending = [r for r in uniq if not cache.done(r.key)]
+    return StudyPlan(spec, cache, runs, uniq, done, pending)
+
+
+def _result(run: Run, data: dict[str, Any], k: int, job_key: str) -> dict[str, Any]:
+    ev = [r for r in data["eval"] if r["agent"] == k]
+    if len(ev) != 1:
+        raise RuntimeError(f"job {job_key}: expected one evaluation row of agent {k}, got {len(ev)}")
+    strip = ("agent", "seed")
+    traj = data.get("trajectories")
+    return {"key": run.key, "method": run.method, "family": run.family, "point": [list(p) for p in run.point],
+            "seed": run.seed, "eval": {m: v for m, v in ev[0].items() if m not in strip},
+            "curve": [{m: v for m, v in r.items() if m not in strip} for r in data["episodes"] if r["agent"] == k],
+            "eval_curve": [{m: v for m, v in r.items() if m not in strip} for r in data.get("eval_curve", [])
+                           if r["agent"] == k],
+            "trajectory": traj[k] if traj else None, "job": job_key, "agent": k}
+
+
+def _materialize(cache: Cache, by_key: dict[str, Run], data: dict[str, Any], job_key: str) -> int:
+    """Write the results of a finished job's runs that are not done yet; returns how many."""
+    n = 0
+    for k, key in enumerate(data["runs"]):
+        run = by_key.get(key)
+        if run is None or cache.done(key):
+            continue
+        cache.write_run(key, run.config, _result(run, data, k, job_key))
+        n += 1
+    return n
+
+
+@dataclass
+class RunSummary:
+    total: int
+    cached: int
+    recovered: int = 0
+    computed: int = 0
+    failed: list[tuple[str, str]] = field(default_factory=list)  # (job key, error)
+    jobs: int = 0
+
+
+def run_study(spec: Spec, cache_root: str | Path | None = None, workers: int = 1, backend: str = "local",
+              address: str | None = None, device: str = "cpu", progress: bool = True,
+              on_job: Callable[[JobPlan], None] | None = None, executor=None) -> RunSummary:
+    """Compute every run of `spec` that is not done yet (see the module docstring)."""
+    from tqdm.auto import tqdm
+
+    from .executors import make_executor
+
+    p = plan_study(spec, cache_root)
+    cache, by_key = p.cache, {r.key: r for r in p.pending}
+    summary = RunSummary(total=len(p.unique), cached=len(p.done))
+    # 1. Jobs that finished before an interruption: their runs are filled in, nothing is recomputed.
+    if by_key:
+        for d, data in cache.finished_jobs():
+            if any(k in by_key for k in data.get("runs", [])):
+                summary.recovered += _materialize(cache, by_key, data, d.name)
+    pending = [r for r in p.pending if not cache.done(r.key)]
+    plans = group(pending, spec.run["max_agents"], workers)
+    summary.jobs = len(plans)
+    if not plans:
+        return summary
+    payloads = [{"job": jp.job(device), "out": str(cache.job_dir(jp.key)), "runs": [r.key for r in jp.runs],
+                 "trajectory": spec.run["trajectory"], "progress": progress and workers <= 1} for jp in plans]
+    bar = tqdm(total=summary.total, initial=summary.total - len(pending), unit="run",
+               desc=f"{spec.name} [{spec.profile}]", disable=not progress, file=sys.stderr)
+    ex = executor or make_executor(backend, workers, address)
+    try:
+        for i, data, err in ex.map(payloads):
+            jp = plans[i]
+            if err is not None:
+                summary.failed.append((jp.key, f"{jp.method} x{len(jp.runs)}: {type(err).__name__}: {err}"))
+                continue
+            cache.write_job(jp.key, data)
+            summary.computed += _materialize(cache, by_key, data, jp.key)
+            bar.update(len(jp.runs))
+            if on_job is not None:
+                on_job(jp)
+    finally:
+        ex.close()
+        bar.close()
+    return summary
