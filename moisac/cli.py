@@ -1,4 +1,4 @@
-"""The `moisac` command line. Verbs so far: `demo`, `train`. (`study` and `reproduce` come next.)
+"""The `moisac` command line. Verbs: `demo`, `train`, `study run|status|plot|table`, `reproduce`.
 
 Bad input (an unknown scenario field, an impossible value) is reported in one line naming the field,
 with exit status 2 and no traceback.
@@ -173,6 +173,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-resume", action="store_true", help="start afresh even if --out holds a checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train)
+
+    from .runner.cli import add_parsers  # the study and reproduce verbs
+
+    add_parsers(sub)
     return p
 
 

@@ -1,0 +1,225 @@
+"""The `moisac study ...` and `moisac reproduce` verbs (registered by moisac.cli)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import Counter
+from pathlib import Path
+
+from moisac.scenario import ConfigError
+
+__all__ = ["add_parsers"]
+
+STUDY_HELP = """Run, inspect and plot a study file (studies/<name>.toml; FILE may also be a study name).
+
+  moisac study run FILE --profile quick      compute every run not done yet (resumable: kill it, run it again)
+  moisac study run FILE --dry-run            check the file and list the runs and batched jobs, start nothing
+  moisac study status FILE                   how many runs are done, per method
+  moisac study plot FILE                     draw the figure into paper_figs/<name>.png and .pdf
+  moisac study table FILE [--csv PATH]       mean and 95% CI over seeds per method and sweep point
+
+Results are cached under results/<name>/runs/<hash>/ (--cache DIR to move them), keyed by a hash of each
+run's resolved configuration and the solver code's version, so a run is never computed twice."""
+
+REPRO_HELP = """Every study in studies/: check them all, run each (resumable), plot each into paper_figs/."""
+
+
+def _common(p: argparse.ArgumentParser, cache: bool = True) -> None:
+    p.add_argument("--profile", default="quick", help="profile of the study file: quick (default) or paper")
+    if cache:
+        p.add_argument("--cache", default=None, metavar="DIR",
+                       help="cache folder of this study (default results/<study name>)")
+
+
+def _exec(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=1, help="parallel jobs (processes or Ray tasks; default 1)")
+    p.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help="local process pool (default) or a Ray cluster (pip install 'moisac[ray]')")
+    p.add_argument("--address", default=None, help="Ray: cluster address for ray.init (default: a local instance)")
+    p.add_argument("--device", default="cpu", help="torch device of the DRL jobs (cpu or cuda)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_parsers(sub) -> None:
+    s = sub.add_parser("study", help="run, inspect or plot one study file (one paper figure)",
+                       description=STUDY_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ss = s.add_subparsers(dest="study_verb", required=True, metavar="ACTION")
+    r = ss.add_parser("run", help="compute the runs of a study that are not done yet",
+                      description="Validate FILE, expand it into runs, group them into batched jobs and compute "
+                                  "those not in the cache. Safe to kill and rerun: nothing done is recomputed.")
+    r.add_argument("file", metavar="FILE")
+    _common(r)
+    _exec(r)
+    r.add_argument("--dry-run", action="store_true", help="validate and list the runs and jobs; start nothing")
+    r.set_defaults(func=_cmd_run)
+    st = ss.add_parser("status", help="done and pending runs of a study", description="Done / pending runs per method.")
+    st.add_argument("file", metavar="FILE")
+    _common(st)
+    st.set_defaults(func=_cmd_status)
+    pl = ss.add_parser("plot", help="draw the study's figure (PNG and PDF)",
+                       description="Draw the figure of FILE from its done runs into --out (PNG and PDF).")
+    pl.add_argument("file", metavar="FILE")
+    _common(pl)
+    pl.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
+    pl.set_defaults(func=_cmd_plot)
+    tb = ss.add_parser("table", help="mean and 95%% CI over seeds, optionally as CSV",
+                       description="Print the mean and Student-t 95%% CI over seeds per method and sweep point.")
+    tb.add_argument("file", metavar="FILE")
+    _common(tb)
+    tb.add_argument("--csv", default=None, metavar="PATH", help="also write the table as CSV")
+    tb.add_argument("--runs", action="store_true", help="one row per run instead of the summary")
+    tb.set_defaults(func=_cmd_table)
+
+    rp = sub.add_parser("reproduce", help="run and plot every study in studies/ (the paper's figures)",
+                        description=REPRO_HELP)
+    _common(rp, cache=False)
+    _exec(rp)
+    rp.add_argument("--studies", default=None, metavar="DIR", help="folder of study files (default studies/)")
+    rp.add_argument("--only", action="append", metavar="NAME", help="only these studies (repeatable)")
+    rp.add_argument("--results", default="results", metavar="DIR", help="cache root: DIR/<study> (default results)")
+    rp.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
+    rp.add_argument("--dry-run", action="store_true", help="validate every study and count the runs; start nothing")
+    rp.set_defaults(func=_cmd_reproduce)
+
+
+def _spec(args):
+    from .schema import load_study
+
+    return load_study(args.file).spec(args.profile)
+
+
+def _check_exec(args) -> None:
+    if args.workers < 1:
+        raise ConfigError("--workers", args.workers, "an integer >= 1")
+    if args.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError("--backend", "ray", "an installed Ray (pip install 'moisac[ray]')") from None
+
+
+def _describe(spec, cache_root=None, workers: int = 1) -> tuple[object, list]:
+    from .expand import group
+    from .study import plan_study
+
+    p = plan_study(spec, cache_root)
+    return p, group(p.pending, spec.run["max_agents"], workers)
+
+
+def _cmd_run(args) -> int:
+    _check_exec(args)
+    spec = _spec(args)
+    if args.dry_run:
+        p, plans = _describe(spec, args.cache, args.workers)
+        print(f"{spec.name} [{spec.profile}]: {len(p.runs)} runs ({len(p.unique)} distinct), {len(p.done)} done, "
+              f"{len(p.pending)} to compute in {len(plans)} batched job(s); cache {p.cache.root}")
+        for jp in plans:
+            print(f"  job {jp.key}  {jp.method:<16} K={len(jp.runs):<3} episodes={jp.runs[0].episodes:<5} "
+                  f"T={jp.runs[0].scenario.horizon.slots}")
+            for r in jp.runs:
+                pt = ", ".join(f"{k}={v}" for k, v in r.point)
+                print(f"      run {r.key}  seed={r.seed}" + (f"  {pt}" if pt else ""))
+        return 0
+    return _run_one(spec, args.cache, args)
+
+
+def _run_one(spec, cache, args) -> int:
+    import time
+
+    from .study import run_study
+
+    t0 = time.time()
+    s = run_study(spec, cache, workers=args.workers, backend=args.backend, address=args.address,
+                  device=args.device, progress=not args.quiet)
+    print(f"{spec.name} [{spec.profile}]: {s.total} runs: {s.cached} cached, {s.recovered} recovered, "
+          f"{s.computed} computed in {s.jobs} job(s), {len(s.failed)} job(s) failed ({time.time() - t0:.0f} s)")
+    for key, err in s.failed:
+        print(f"  job {key} failed: {err}", file=sys.stderr)
+    return 1 if s.failed else 0
+
+
+def _cmd_status(args) -> int:
+    from .study import plan_study
+
+    spec = _spec(args)
+    p = plan_study(spec, args.cache)
+    done, total = Counter(r.method for r in p.done), Counter(r.method for r in p.unique)
+    print(f"{spec.name} [{spec.profile}]: {len(p.done)}/{len(p.unique)} distinct runs done; cache {p.cache.root}")
+    for m in spec.methods:
+        print(f"  {m:<16} {done[m]:>4}/{total[m]:<4}")
+    started = p.cache.started_jobs()
+    if started:
+        print(f"  {len(started)} job(s) started and not finished (they resume from their checkpoints)")
+    return 0
+
+
+def _cmd_plot(args) -> int:
+    from .plots import plot_study
+    from .study import plan_study
+
+    spec = _spec(args)
+    p = plan_study(spec, args.cache)
+    if not p.done:
+        print(f"moisac: {spec.name} [{spec.profile}]: no run is done yet; run `moisac study run {args.file}`",
+              file=sys.stderr)
+        return 1
+    if p.pending:
+        print(f"moisac: warning: {len(p.pending)} of {len(p.unique)} runs not done; plotting the done ones",
+              file=sys.stderr)
+    for path in plot_study(spec, args.cache, args.out):
+        print(path)
+    return 0
+
+
+def _cmd_table(args) -> int:
+    import pandas as pd
+
+    from .results import load, summarize
+
+    spec = _spec(args)
+    df = load(spec, cache=args.cache)
+    table = df if args.runs else summarize(df, metrics=spec.metrics)
+    with pd.option_context("display.width", 200, "display.max_columns", 50, "display.max_rows", 500):
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    if args.csv:
+        Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
+        table.to_csv(args.csv, index=False)
+        print(args.csv)
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from tqdm.auto import tqdm
+
+    from .plots import plot_study
+    from .schema import load_study, studies_dir
+
+    _check_exec(args)
+    folder = Path(args.studies) if args.studies else (Path("studies") if Path("studies").is_dir() else studies_dir())
+    files = sorted(folder.glob("*.toml"))
+    if args.only:
+        files = [f for f in files if f.stem in args.only]
+        missing = set(args.only) - {f.stem for f in files}
+        if missing:
+            raise ConfigError("--only", sorted(missing)[0], f"a study in {folder}: {[f.stem for f in sorted(folder.glob('*.toml'))]}")
+    if not files:
+        raise ConfigError("--studies", str(folder), "a folder holding study files (*.toml)")
+    specs = [load_study(f).spec(args.profile) for f in files]  # every file is checked before anything runs
+    if args.dry_run:
+        for spec in specs:
+            p, plans = _describe(spec, Path(args.results) / spec.name, args.workers)
+            print(f"{spec.name:<22} {len(p.unique):>4} runs, {len(p.done):>4} done, {len(plans):>3} job(s) to run")
+        return 0
+    rc = 0
+    outer = tqdm(specs, desc="studies", unit="study", disable=args.quiet, file=sys.stderr, position=0)
+    for spec in outer:
+        outer.set_postfix_str(spec.name)
+        rc = max(rc, _run_one(spec, Path(args.results) / spec.name, args))
+        try:
+            for path in plot_study(spec, Path(args.results) / spec.name, args.out):
+                print(path)
+        except RuntimeError as e:
+            print(f"moisac: {e}", file=sys.stderr)
+            rc = 1
+    return rc

@@ -1,0 +1,315 @@
+"""Figures from results, at IEEE column widths (single 3.5 in, double 7.16 in), as PNG and PDF.
+
+One figure per study (`plot_study`), one panel per metric (the paper's panel groups: Fig. 6(a)-(c) are
+rate, gain and energy), the kind chosen in the study's [plot] table:
+
+* ``bars``: one bar per method (grouped by sweep point when there is a sweep), 95% CI error bars.
+* ``lines``: the metric against a sweep key (``plot.x``), one line per method, 95% CI error bars.
+* ``curves``: training curves against the episode (``plot.source`` "train" or "eval"), one curve per
+  method or per value of ``plot.hue``, moving average ``plot.smooth``, 95% CI bands over seeds; the
+  methods that do not learn are horizontal reference lines at their evaluation mean.
+* ``trajectory``: UAV paths of evaluation episode 0, one panel per value of ``plot.x``.
+* ``pareto``: mean objective vectors of every (method, weight) as 2-D projections, with CIs.
+
+Convex baselines are dashed, the closed-form heuristic dotted, DRL methods solid.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .results import curves, eval_curves, load, summarize, trajectories
+from .schema import Spec
+
+__all__ = ["plot_study", "WIDTHS", "LABELS", "METRIC_LABELS"]
+
+WIDTHS = {"single": 3.5, "double": 7.16}
+LABELS = {"gdmddpg": "GDMDDPG", "ddpg": "DDPG", "sac": "SAC", "gdm-ddpg": "GDM-DDPG", "gdm-ddpg+np": "GDM-DDPG+NP",
+          "comm-only": "Comm.-only", "sens-only": "Sens.-only", "random": "Random", "ao-hover": "AO-hover",
+          "ao-greedy": "AO-greedy", "sensing-optimal": "Sensing-opt."}
+_COLORS = {"gdmddpg": "#d62728", "ddpg": "#1f77b4", "sac": "#2ca02c", "gdm-ddpg": "#9467bd",
+           "gdm-ddpg+np": "#ff7f0e", "comm-only": "#8c564b", "sens-only": "#e377c2", "random": "#7f7f7f",
+           "ao-hover": "#17becf", "ao-greedy": "#bcbd22", "sensing-optimal": "#000000"}
+METRIC_LABELS = {"return": "Episode return", "rate": r"Sum rate $R^U$ (bit/s/Hz)",
+                 "gain_db": r"Beampattern gain $G$ (dB)", "energy": r"UAV energy $E$ (J/slot)",
+                 "penalties": "Boundary penalties"}
+KEY_LABELS = {"scenario.bs.power_dbm": r"$P_{\max}$ (dBm)", "scenario.uav.altitude": r"UAV height $z_r$ (m)",
+              "scenario.bs.antennas": "BS antennas $M$", "scenario.reward.zeta": r"Weights $\zeta$",
+              "lr": "Learning rate", "schedule": "Noise schedule", "scenario.uav.start": "UAV start"}
+_STYLE = {"drl": "-", "convex": "--", "heuristic": ":"}
+
+
+def _rc():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 7, "axes.labelsize": 7, "legend.fontsize": 6, "xtick.labelsize": 6,
+                         "ytick.labelsize": 6, "lines.linewidth": 1.0, "lines.markersize": 3,
+                         "axes.grid": True, "grid.alpha": 0.3, "pdf.fonttype": 42, "savefig.bbox": "tight"})
+    return plt
+
+
+def _color(m: str, i: int) -> str:
+    import matplotlib
+
+    return _COLORS.get(m) or matplotlib.colormaps["tab10"](i % 10)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, tuple):
+        return "(" + ", ".join(_fmt(x) for x in v) + ")"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def _key_label(k: str) -> str:
+    return KEY_LABELS.get(k, k.split(".")[-1])
+
+
+def _panels(spec: Spec, n: int, width: str | None = None, height: float | None = None):
+    plt = _rc()
+    width = width or spec.plot.get("width") or ("double" if n > 1 else "single")
+    if width == "double":
+        ncols = 2 if n == 4 else min(n, 3)
+    else:
+        ncols = 1
+    nrows = math.ceil(n / ncols)
+    w = WIDTHS[width]
+    h = spec.plot.get("height") or (2.1 if width == "double" else 2.3) * nrows + (0.3 if width == "double" else 0)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(w, h), squeeze=False)
+    axes = axes.ravel()
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    if n > 1:
+        for i, ax in enumerate(axes[:n]):
+            ax.set_title(f"({chr(97 + i)})", fontsize=7, loc="left")
+    return plt, fig, list(axes[:n])
+
+
+def _legend(fig, axes, ncol=None):
+    handles, labels = {}, []
+    for ax in axes:
+        for h, l in zip(*ax.get_legend_handles_labels()):
+            if l not in handles:
+                handles[l] = h
+                labels.append(l)
+    if labels:
+        fig.legend([handles[l] for l in labels], labels, loc="lower center", ncol=ncol or min(len(labels), 6),
+                   bbox_to_anchor=(0.5, 1.0), frameon=False)
+
+
+def _families(df: pd.DataFrame) -> dict[str, str]:
+    return dict(zip(df["method"], df["family"]))
+
+
+def _other_keys(spec: Spec, used: set[str]) -> list[str]:
+    return [k for k in spec.sweep_keys if k not in used]
+
+
+def _series_label(method: str, row: pd.Series | dict, keys: list[str]) -> str:
+    extra = ", ".join(f"{k.split('.')[-1]}={_fmt(row[k])}" for k in keys)
+    return LABELS.get(method, method) + (f" ({extra})" if extra else "")
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def _bars(spec: Spec, df: pd.DataFrame, panels: list[str]):
+    plt, fig, axes = _panels(spec, len(panels))
+    s = summarize(df, metrics=panels)
+    keys = spec.sweep_keys
+    methods = list(dict.fromkeys(s["method"]))
+    fam = _families(df)
+    cats = [()] if not keys else list(dict.fromkeys(tuple(r[k] for k in keys) for _, r in s.iterrows()))
+    width = 0.8 / (len(methods) if len(cats) > 1 else 1)
+    for ax, m in zip(axes, panels):
+        for j, meth in enumerate(methods):
+            sub = s[s["method"] == meth]
+            for c, cat in enumerate(cats):
+                row = sub if not keys else sub[[tuple(r[k] for k in keys) == cat for _, r in sub.iterrows()]]
+                if row.empty:
+                    continue
+                x = (c + (j - (len(methods) - 1) / 2) * width) if len(cats) > 1 else j
+                err = row[f"{m}_ci"].iloc[0]
+                ax.bar(x, row[m].iloc[0], width=width * 0.9, color=_color(meth, j),
+                       hatch="//" if fam.get(meth) != "drl" else None, edgecolor="white", linewidth=0.3,
+                       yerr=None if err != err else err, capsize=2, error_kw={"elinewidth": 0.7},
+                       label=LABELS.get(meth, meth) if c == 0 else None)
+        if len(cats) > 1:
+            ax.set_xticks(range(len(cats)), [", ".join(_fmt(v) for v in cat) for cat in cats])
+            ax.set_xlabel(", ".join(_key_label(k) for k in keys))
+        else:
+            ax.set_xticks(range(len(methods)), [LABELS.get(x, x) for x in methods], rotation=45, ha="right")
+        ax.set_ylabel(METRIC_LABELS[m])
+        _set_ylim(ax, s, m)
+    if len(cats) > 1:
+        _legend(fig, axes)
+    return fig
+
+
+def _set_ylim(ax, s: pd.DataFrame, m: str) -> None:
+    lo = (s[m] - s[f"{m}_ci"].fillna(0)).min()
+    hi = (s[m] + s[f"{m}_ci"].fillna(0)).max()
+    if lo < 0 and hi <= 0:  # dB values: bars from the bottom of the range
+        pad = 0.1 * (hi - lo or 1)
+        ax.set_ylim(lo - pad, min(0, hi + pad))
+
+
+def _lines(spec: Spec, df: pd.DataFrame, panels: list[str]):
+    plt, fig, axes = _panels(spec, len(panels))
+    x = spec.plot["x"]
+    others = _other_keys(spec, {x})
+    s = summarize(df, by=["method", *spec.sweep_keys], metrics=panels)
+    xs = list(dict.fromkeys(df[x]))
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
+    pos = {v: (v if numeric else i) for i, v in enumerate(xs)}
+    fam = _families(df)
+    for ax, m in zip(axes, panels):
+        for j, ((meth, *rest), g) in enumerate(s.groupby(["method", *others], sort=False, dropna=False)):
+            g = g.sort_values(x, key=lambda c: c.map(pos)) if numeric else g.assign(_p=g[x].map(pos)).sort_values("_p")
+            xv = [pos[v] for v in g[x]]
+            err = g[f"{m}_ci"].to_numpy()
+            ax.errorbar(xv, g[m], yerr=None if np.all(np.isnan(err)) else np.nan_to_num(err), capsize=2,
+                        marker="o", linestyle=_STYLE.get(fam.get(meth), "-"), color=_color(meth, j),
+                        label=_series_label(meth, dict(zip(others, rest)), others), elinewidth=0.7)
+        ax.set_xlabel(spec.plot.get("xlabel") or _key_label(x))
+        ax.set_ylabel(METRIC_LABELS[m])
+        if spec.plot.get("xscale") == "log":
+            ax.set_xscale("log")
+        if not numeric:
+            ax.set_xticks(range(len(xs)), [_fmt(v) for v in xs], rotation=30 if len(xs) > 3 else 0)
+        elif len(xs) <= 8:
+            ax.set_xticks(xs)
+    _legend(fig, axes)
+    return fig
+
+
+def _smooth(y: np.ndarray, w: int) -> np.ndarray:
+    return pd.Series(y).rolling(w, min_periods=1).mean().to_numpy()
+
+
+def _curves(spec: Spec, df: pd.DataFrame, panels: list[str], cache):
+    from .results import ci95
+
+    plt, fig, axes = _panels(spec, len(panels))
+    src = spec.plot.get("source", "train")
+    c = curves(spec, cache=cache) if src == "train" else eval_curves(spec, cache=cache)
+    hue = spec.plot.get("hue", "method")
+    others = _other_keys(spec, {hue})
+    w = spec.plot.get("smooth", 1 if src == "eval" else max(1, spec.run["episodes"] // 20))
+    fam = _families(df)
+    groups = ["method", *others] if hue == "method" else ["method", hue, *others]
+    drl = c[c["family"] == "drl"] if not c.empty else c
+    for ax, m in zip(axes, panels):
+        for j, (keys, g) in enumerate(drl.groupby(groups, sort=False, dropna=False) if not drl.empty else []):
+            d = dict(zip(groups, keys))
+            per_run = {run: _smooth(gg.sort_values("episode")[m].to_numpy(), w) for run, gg in g.groupby("key")}
+            ep = np.sort(g["episode"].unique())
+            Y = np.array([v for v in per_run.values() if len(v) == len(ep)])
+            if not len(Y):
+                continue
+            mean = Y.mean(axis=0)
+            ci = np.array([ci95(Y[:, t]) for t in range(Y.shape[1])]) if len(Y) > 1 else np.zeros_like(mean)
+            label = _series_label(d["method"], d, others) if hue == "method" else \
+                f"{LABELS.get(d['method'], d['method'])}, {_key_label(hue).lower()} {_fmt(d[hue])}"
+            color = _color(d["method"], j) if hue == "method" else plt.get_cmap("viridis")(j / max(1, drl.groupby(groups).ngroups - 1))
+            ax.plot(ep, mean, color=color, label=label)
+            ax.fill_between(ep, mean - ci, mean + ci, color=color, alpha=0.2, linewidth=0)
+        if spec.plot.get("baselines", True):
+            base = df[df["family"] != "drl"]
+            for j, (meth, g) in enumerate(base.groupby("method", sort=False)):
+                ax.axhline(g[m].mean(), color=_color(meth, j), linestyle=_STYLE.get(fam.get(meth), "--"),
+                           label=LABELS.get(meth, meth) + " (eval.)")
+        ax.set_xlabel("Training episode" if src == "train" else "Training episode (evaluation)")
+        ax.set_ylabel(METRIC_LABELS[m])
+    _legend(fig, axes, ncol=3)
+    return fig
+
+
+def _trajectory(spec: Spec, df: pd.DataFrame, cache):
+    from moisac.scenario import Scenario
+
+    tr = trajectories(spec, cache=cache)
+    x = spec.plot.get("x") or (spec.sweep_keys[0] if spec.sweep_keys else None)
+    vals = list(dict.fromkeys(tr[x])) if x else [None]
+    plt, fig, axes = _panels(spec, len(vals), width=spec.plot.get("width", "double" if len(vals) > 1 else "single"),
+                             height=None)
+    sc = Scenario().with_overrides(spec.scenario)
+    seed0 = min(spec.seeds)
+    fam = _families(df)
+    for ax, v in zip(axes, vals):
+        sub = tr if x is None else tr[tr[x].map(lambda a: a == v)]
+        ax.add_patch(plt.Rectangle((0, 0), sc.geometry.x_max, sc.geometry.y_max, fill=False, lw=0.6, color="grey"))
+        bs, tg = sc.bs.position, sc.geometry.target
+        ax.plot(bs[0], bs[1], "k^", ms=5, label="BS")
+        ax.plot(*zip(*[(q[0], q[1]) for q in sc.users.positions]), "bo", ms=3, linestyle="none", label="Users")
+        ax.plot(tg[0], tg[1], "r*", ms=6, label="Target")
+        for j, (meth, g) in enumerate(sub[sub["seed"] == seed0].groupby("method", sort=False)):
+            g = g.sort_values("t")
+            ax.plot(g["x"], g["y"], color=_color(meth, j), linestyle=_STYLE.get(fam.get(meth), "-"), marker=".",
+                    ms=2, label=LABELS.get(meth, meth))
+            ax.plot(g["x"].iloc[-1], g["y"].iloc[-1], marker="s", color=_color(meth, j), ms=3)
+        if v is not None:
+            ax.plot(v[0], v[1], "kx", ms=5)
+            ax.set_title(f"start {_fmt(v)}", fontsize=7)
+        ax.set_xlim(-10, sc.geometry.x_max + 10)
+        ax.set_ylim(-10, sc.geometry.y_max + 10)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    _legend(fig, axes)
+    return fig
+
+
+def _pareto(spec: Spec, df: pd.DataFrame):
+    pairs = [("rate", "gain_db"), ("rate", "energy"), ("gain_db", "energy")]
+    plt, fig, axes = _panels(spec, len(pairs))
+    s = summarize(df, metrics=["rate", "gain_db", "energy"])
+    for ax, (a, b) in zip(axes, pairs):
+        for j, (meth, g) in enumerate(s.groupby("method", sort=False)):
+            ax.errorbar(g[a], g[b], xerr=np.nan_to_num(g[f"{a}_ci"]), yerr=np.nan_to_num(g[f"{b}_ci"]),
+                        linestyle="none", marker="o", color=_color(meth, j), capsize=1.5, elinewidth=0.5,
+                        label=LABELS.get(meth, meth))
+        ax.set_xlabel(METRIC_LABELS[a])
+        ax.set_ylabel(METRIC_LABELS[b])
+    _legend(fig, axes)
+    return fig
+
+
+def plot_study(spec: Spec, cache: str | Path | None = None, out_dir: str | Path = "paper_figs") -> list[Path]:
+    """Draw the study's figure from its done runs; writes <out_dir>/<name>.png and .pdf."""
+    df = load(spec, cache=cache)
+    if df.empty:
+        raise RuntimeError(f"{spec.name} [{spec.profile}]: no run is done yet; run `moisac study run` first")
+    panels = list(spec.plot.get("panels") or spec.metrics)
+    kind = spec.plot["kind"]
+    if kind == "bars":
+        fig = _bars(spec, df, panels)
+    elif kind == "lines":
+        fig = _lines(spec, df, panels)
+    elif kind == "curves":
+        fig = _curves(spec, df, panels, cache)
+    elif kind == "trajectory":
+        fig = _trajectory(spec, df, cache)
+    else:
+        fig = _pareto(spec, df)
+    if spec.plot.get("title"):
+        fig.suptitle(spec.plot["title"], fontsize=8, y=1.08)
+    fig.tight_layout()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / f"{spec.name}.png", out / f"{spec.name}.pdf"]
+    fig.savefig(paths[0], dpi=300)
+    fig.savefig(paths[1])
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return paths
