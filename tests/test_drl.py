@@ -93,7 +93,8 @@ def test_eq39_equals_eq37_with_eq38_when_nothing_is_clipped():
 
 
 def test_presets_are_the_papers_methods():
-    assert set(PRESETS) == {"ddpg", "sac", "gdm-ddpg", "gdm-ddpg+np", "gdmddpg", "comm-only", "sens-only", "random"}
+    assert set(PRESETS) == {"ddpg", "sac", "gdm-ddpg", "gdm-ddpg+np", "gdmddpg", "comm-only", "sens-only", "random",
+                            "hybrid-sac", "hybrid-gdmddpg"}
     assert preset("ddpg")["hp"] == {"algo": "gdmddpg", "actor": "mlp", "exploration_noise": True, "replay": "uniform"}
     assert preset("gdmddpg")["hp"]["replay"] == "rper" and preset("gdm-ddpg")["hp"]["exploration_noise"] is False
     assert preset("comm-only")["scenario"] == {"reward.zeta": [1.0, 0.0, 0.0]}
@@ -293,3 +294,15 @@ def test_batched_adam_equals_torch_adam_per_agent():
             ropt[k].step()
     for k in range(3):
         assert torch.allclose(p[k], ref[k], rtol=0, atol=1e-14)
+
+
+def test_hybrid_agent_flies_and_solver_beamforms(tmp_path):
+    """The issue-4 hybrid: the agent's action is (speed, yaw) only; it trains, resumes and rolls out."""
+    spec = make_spec("hybrid-sac", 2, [0], scenario_overrides=TINY_SC, hp_overrides=TINY_HP, eval_every=0,
+                     eval_episodes=1)
+    assert spec.action_mode == "flight"
+    res = train(spec, tmp_path, progress=False)
+    spec2, agent = load_agent(tmp_path)
+    assert spec2 == spec and agent.act_dim == 2
+    traj = rollout(agent, spec2)
+    assert traj["position"].shape == (6, 1, 3) and res["eval"][0]["rate"] > 0

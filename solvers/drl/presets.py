@@ -10,6 +10,8 @@
 | comm-only      | GDMDDPG  | diffusion | on                 | rper    | (1, 0, 0)           |
 | sens-only      | GDMDDPG  | diffusion | on                 | rper    | (0, 1, 0)           |
 | random         | none: uniform random actions                                               |
+| hybrid-sac     | SAC flies (speed, yaw) only; the per-slot solver sets W, theta (LoS knowledge) |
+| hybrid-gdmddpg | GDMDDPG likewise (beyond the paper, issue 4)                                    |
 """
 
 from __future__ import annotations
@@ -29,12 +31,15 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "sens-only": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"},
                   "scenario": {"reward.zeta": [0.0, 1.0, 0.0]}},
     "random": {"hp": {}},
+    "hybrid-sac": {"hp": {"algo": "sac", "replay": "uniform"}, "spec": {"action_mode": "flight", "knowledge": "los"}},
+    "hybrid-gdmddpg": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"},
+                       "spec": {"action_mode": "flight", "knowledge": "los"}},
 }
 
 
 def preset(name: str) -> dict[str, dict[str, Any]]:
-    """{"hp": {...}, "scenario": {...}} of a named method; KeyError lists the names."""
+    """{"hp": {...}, "scenario": {...}, "spec": {...}} of a named method; KeyError lists the names."""
     if name not in PRESETS:
         raise KeyError(f"unknown method {name!r}: expected one of {sorted(PRESETS)}")
     p = PRESETS[name]
-    return {"hp": dict(p.get("hp", {})), "scenario": dict(p.get("scenario", {}))}
+    return {"hp": dict(p.get("hp", {})), "scenario": dict(p.get("scenario", {})), "spec": dict(p.get("spec", {}))}

@@ -37,7 +37,8 @@ from .presets import preset
 from .replay import ReplayBuffer, ReplayConfig
 from .sac import SAC
 
-__all__ = ["TrainSpec", "train", "make_spec", "load_agent", "rollout", "TrainingDiverged", "CheckpointError"]
+__all__ = ["TrainSpec", "train", "make_spec", "make_env", "load_agent", "rollout", "TrainingDiverged",
+           "CheckpointError"]
 
 EPISODE_FIELDS = ["episode", "agent", "seed", "return", "rate", "gain_db", "energy", "penalties",
                   "critic_loss", "actor_loss"]
@@ -68,6 +69,10 @@ class TrainSpec:
     checkpoint_every: int = 10
     device: str = "cpu"
     dtype: str = "float32"
+    # "full": the agent sets every action entry (the paper). "flight": the hybrid of issue 4, where the
+    # agent only flies (speed, yaw) and the per-slot solver sets W and theta with `knowledge` of the channel.
+    action_mode: str = "full"
+    knowledge: str = "los"
 
     @property
     def K(self) -> int:
@@ -92,6 +97,7 @@ def make_spec(method: str, episodes: int, seeds: Sequence[int], scenario: Scenar
     """A spec from a preset name plus overrides: K = len(seeds) agents (or one per scenario given)."""
     p = preset(method)
     hp = HParams().with_overrides({**p["hp"], **(hp_overrides or {})})
+    kw = {**p["spec"], **kw}
     if scenarios is None:
         base = (scenario or Scenario()).with_overrides({**p["scenario"], **(scenario_overrides or {})})
         scenarios = [base] * len(seeds)
@@ -100,6 +106,16 @@ def make_spec(method: str, episodes: int, seeds: Sequence[int], scenario: Scenar
     if len(scenarios) != len(seeds):
         raise ValueError(f"{len(scenarios)} scenarios for {len(seeds)} seeds")
     return TrainSpec(method, hp, tuple(scenarios), tuple(int(s) for s in seeds), int(episodes), **kw)
+
+
+def make_env(spec: TrainSpec, scenarios: Sequence[Scenario] | None = None):
+    """The batched environment the agents of `spec` act in (one copy per agent)."""
+    scs = list(scenarios or spec.scenarios)
+    if spec.action_mode == "flight":
+        from solvers.convex.hybrid import FlightOnlyVecEnv
+
+        return FlightOnlyVecEnv(scs, knowledge=spec.knowledge)
+    return BatchedIRSISACEnv(scs)
 
 
 def _make_agent(spec: TrainSpec, obs_dim: int, act_dim: int):
@@ -162,7 +178,7 @@ def _to_torch(x: np.ndarray, spec: TrainSpec) -> torch.Tensor:
 
 def evaluate(agent, spec: TrainSpec, episodes: int, gens=None) -> list[dict]:
     """Mean metrics over `episodes` fresh episodes per agent without exploration noise (fixed seeds)."""
-    env = BatchedIRSISACEnv(list(spec.scenarios))
+    env = make_env(spec)
     T = spec.scenarios[0].horizon.slots
     rows = []
     rng = np.random.default_rng(0)
@@ -198,7 +214,7 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
     out.mkdir(parents=True, exist_ok=True)
     spec_path, ckpt_path = out / "spec.json", out / "checkpoint.pt"
     K, T = spec.K, spec.scenarios[0].horizon.slots
-    env = BatchedIRSISACEnv(list(spec.scenarios))
+    env = make_env(spec)
     obs_dim, act_dim = env.single_observation_space.shape[0], env.single_action_space.shape[0]
     agent = _make_agent(spec, obs_dim, act_dim)
     dt = resolve_dtype(spec.dtype)
@@ -321,8 +337,9 @@ def load_agent(out: str | Path, device: str | None = None):
                      lrs=tuple(map(tuple, d["lrs"])) if d["lrs"] else None,
                      schedules=tuple(d["schedules"]) if d.get("schedules") else None,
                      eval_every=d["eval_every"], eval_episodes=d["eval_episodes"],
-                     checkpoint_every=d["checkpoint_every"], device=device or d["device"], dtype=d["dtype"])
-    env = BatchedIRSISACEnv(list(spec.scenarios))
+                     checkpoint_every=d["checkpoint_every"], device=device or d["device"], dtype=d["dtype"],
+                     action_mode=d.get("action_mode", "full"), knowledge=d.get("knowledge", "los"))
+    env = make_env(spec)
     agent = _make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0])
     if agent is not None:
         agent.load_state_dict(ck["agent"])
@@ -333,7 +350,7 @@ def rollout(agent, spec: TrainSpec, seeds: Sequence[int] | None = None, scenario
             explore: bool = False) -> dict[str, np.ndarray]:
     """One episode per agent; per-slot arrays (T, K, ...) of positions, rate, gain_db, energy, reward."""
     scs = list(scenarios or spec.scenarios)
-    env = BatchedIRSISACEnv(scs)
+    env = make_env(spec, scs)
     obs, info0 = env.reset(seed=list(seeds or [1_000_003 + 1000 * s for s in spec.seeds]))
     keys = ("position", "rate", "gain", "gain_db", "energy", "violation")
     out = {k: [] for k in keys}
