@@ -480,9 +480,9 @@ class _SlotPlan:
                  "bu_const", "rate", "G")
 
 
-def _bu_terms(q_u, q_b, L0, ibu, eta, M, phase, nlos_scale):
-    """conj(E h_bu) (N, M, X) = scale_bu c1 conj(g_L) and the complex factor scale_bu c2 nlos_scale (N, 1, X)
-    of conj(g_N), for q_u (N, 3, X), q_b (3, X) (X = 1 or C)."""
+def _bu_terms(q_u, q_b, L0, ibu, eta, M, phase):
+    """conj(E h_bu) (N, M, X) = scale_bu c1 conj(g_L) and the complex factor scale_bu c2 (N, 1, X) of
+    conj(g_N), for q_u (N, 3, X), q_b (3, X) (X = _PAD or C)."""
     d = q_u - q_b
     sq = d * d
     d2 = sq[:, 0] + sq[:, 1] + sq[:, 2]  # (N, X)
@@ -495,7 +495,7 @@ def _bu_terms(q_u, q_b, L0, ibu, eta, M, phase, nlos_scale):
     los[:, 0] = scale * c1
     for m in range(1, M):
         np.multiply(los[:, m - 1], z, out=los[:, m])
-    f = (scale * (c2 * nlos_scale))[:, None].astype(complex)
+    f = (scale * c2)[:, None].astype(complex)
     return los, f
 
 
@@ -614,13 +614,14 @@ def _slot_chunk(pl: _SlotPlan, i0: int, i1: int, xy: np.ndarray | None, VT: np.n
     else:
         q_u = pl.q_u if pl.u_const else _rows(pl.q_u, i0, i1, C).transpose(1, 2, 0)
         los, f = _bu_terms(q_u, q_b, L0, _chunk_of(pl.ibu, i0, i1, C), _chunk_of(pl.eta, i0, i1, C), M,
-                           _expj,
-                           np.sqrt(0.5) if pl.nlos_mode == "xy" else 1.0)
+                           _expj)
     if pl.nlos_mode is None:
         hc = los
     else:
         g = _rows(xy.view(complex)[..., 0] if pl.nlos_mode == "xy" else pl.nlos[i0:i1], 0, C0, C)  # (C, N, M)
         hc = np.conjugate(g.transpose(1, 2, 0), out=w("hc", (N, M, C), complex))
+        if pl.nlos_mode == "xy":
+            hc *= np.sqrt(0.5)  # (x - j y) / sqrt(2): conj(draw_nlos) exactly
         hc *= f
         hc += los
 
@@ -826,7 +827,7 @@ def slot_objectives(
     if pl.u_const and params_const:  # the direct links' constant part, computed once (on _PAD equal
         # slots, the way a chunk computes it per slot, so the numbers are the same bit for bit)
         los, f = _bu_terms(np.repeat(pl.q_u, _PAD, axis=-1), np.repeat(pl.q_b, _PAD, axis=-1), pl.L0, pl.ibu,
-                           pl.eta, M, _expj, np.sqrt(0.5) if pl.nlos_mode == "xy" else 1.0)
+                           pl.eta, M, _expj)
         pl.bu_const = (los[..., :1].copy(), f[..., :1].copy())
 
     pl.rate = np.empty(B)
