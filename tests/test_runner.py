@@ -304,9 +304,10 @@ def test_resume_after_simulated_crash_equals_uninterrupted(tmp_path, monkeypatch
     assert results_of(part2) == full
 
 
-def test_kill_9_mid_study_resumes_to_identical_results(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_kill_9_mid_study_resumes_to_identical_results(workers, tmp_path):
     f = write(tmp_path, STUDY3.replace("episodes = 2", "episodes = 6").replace("seeds = [0, 1]", "seeds = [0, 1, 2]"))
-    cmd = [sys.executable, "-m", "moisac", "study", "run", str(f), "--quiet"]
+    cmd = [sys.executable, "-m", "moisac", "study", "run", str(f), "--quiet", "--workers", str(workers)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     full = tmp_path / "full"
     assert subprocess.run(cmd + ["--cache", str(full)], env=env, capture_output=True, timeout=300).returncode == 0

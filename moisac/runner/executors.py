@@ -18,8 +18,8 @@ __all__ = ["execute_job", "make_executor", "InlineExecutor", "PoolExecutor", "Ra
 
 def _limit_threads(threads: int | None) -> None:
     if threads:
-        os.environ.setdefault("OMP_NUM_THREADS", str(threads))
-        os.environ.setdefault("MKL_NUM_THREADS", str(threads))
+        for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ.setdefault(k, str(threads))
         import torch
 
         torch.set_num_threads(threads)
@@ -106,8 +106,22 @@ class InlineExecutor:
         pass
 
 
-def _init_worker(threads: int) -> None:
+_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def _init_worker(threads: int, parent: int) -> None:
     _limit_threads(threads)
+
+    def watch() -> None:  # a worker whose runner was killed (kill -9) stops too, not to race its resume
+        import time
+
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    import threading
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 class PoolExecutor:
@@ -118,8 +132,11 @@ class PoolExecutor:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
+        # one BLAS/OpenMP thread per worker: set before the workers start, restored at close()
+        self._env = {k: os.environ.get(k) for k in _THREAD_VARS}
+        os.environ.update({k: "1" for k in _THREAD_VARS})
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                        initializer=_init_worker, initargs=(1,))
+                                        initializer=_init_worker, initargs=(1, os.getpid()))
 
     def map(self, payloads: list[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
         from concurrent.futures import as_completed
@@ -131,6 +148,11 @@ class PoolExecutor:
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
+        for k, v in self._env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 class RayExecutor:
