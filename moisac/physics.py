@@ -312,7 +312,8 @@ def sensing_optimal_phases(b: np.ndarray, alpha_br: np.ndarray) -> np.ndarray:
     H_br is rank one, so ``b^H Phi H_br w = sqrt(beta_br) (b^H Phi alpha_br) (alpha_b^H w)`` and these
     phases make every term of ``b^H Phi alpha_br`` real and positive: ``|b^H Phi alpha_br| = L``.
     """
-    return np.mod(np.angle(b) - np.angle(alpha_br), 2 * np.pi)
+    theta = np.mod(np.angle(b) - np.angle(alpha_br), 2 * np.pi)
+    return np.where(theta >= 2 * np.pi, 0.0, theta)  # mod of a tiny negative number rounds to 2 pi
 
 
 def sensing_gain_bound(beta_br: np.ndarray, L: int, M: int, p_max: float | np.ndarray) -> np.ndarray:

@@ -747,8 +747,6 @@ def test_single_user_aligned_irs_mrt():
     assert 2.0 < R < 8.0, R
 
 
-@pytest.mark.xfail(reason="np.mod(-tiny, 2 pi) rounds to exactly 2 pi: theta can equal 2 pi, outside [0, 2 pi) "
-                          "(harmless physically; reported, not fixed here)", strict=False)
 def test_sensing_optimal_phases_half_open_edge():
     """Eq. 6 / MODEL.md: theta in [0, 2 pi), also when arg(b_l) - arg(alpha_br_l) is a tiny negative number."""
     th = ph.sensing_optimal_phases(np.array([cmath.exp(-1e-17j)]), np.array([1.0 + 0j]))
