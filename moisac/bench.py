@@ -1,7 +1,10 @@
 """Benchmarks: ``python -m moisac.bench <what>``. They print numbers; they assert nothing about time.
 
-Subcommands (each one a ``_cmd_<name>`` function registered in `_COMMANDS`; `train` and `convex` are
-meant to join `physics` there):
+Subcommands (each one a function registered in `_COMMANDS`): ``physics`` (below), ``train`` (ms per
+agent-update, fraction of the fp32 matmul peak, cost of K agents; `solvers.drl.bench`), ``convex``
+(ms per slot of each per-slot solver, cached vs fresh problems; `solvers.convex.bench`),
+``pendulum`` (the DRL agents on Gymnasium's Pendulum-v1, a sanity check; `solvers.drl.sanity`) and
+``sac-vs-sb3`` (this project's SAC against Stable-Baselines3's on the same budget; `solvers.drl.sb3_compare`).
 
 * ``physics``: slot evaluations per second of the batched physics at the paper's sizes
   (M = 4, N = 3, L = 16, ``Scenario()``). One slot evaluation is ``channels`` (with its random NLoS
@@ -159,8 +162,35 @@ def _add_physics(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_physics)
 
 
-# One entry per subcommand: a function that adds its parser (with func=...) to the subparsers.
-_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_physics]
+def _add_solvers(sub: argparse._SubParsersAction) -> None:
+    t = sub.add_parser("train", help="DRL update cost: ms per agent-update, %% of matmul peak, K-agent scaling")
+    t.add_argument("--method", default="gdmddpg", choices=["gdmddpg", "ddpg", "sac"])
+    t.add_argument("--K", type=int, nargs="+", default=[1, 4, 16], help="agent counts (default 1 4 16)")
+    t.add_argument("--seconds", type=float, default=2.0, help="timed seconds per measurement (default 2)")
+    t.set_defaults(func=lambda a: _call("solvers.drl.bench", "run", a.method, tuple(a.K), a.seconds))
+    c = sub.add_parser("convex", help="per-slot convex solvers: ms per slot, cached vs fresh cvxpy problems")
+    c.set_defaults(func=lambda a: _call("solvers.convex.bench", "run"))
+    p = sub.add_parser("pendulum", help="sanity check: the DRL agents on Gymnasium's Pendulum-v1")
+    p.add_argument("--steps", type=int, default=12_000)
+    p.add_argument("--methods", nargs="+", default=["ddpg", "sac", "gdm-ddpg+np"])
+    p.set_defaults(func=lambda a: _call("solvers.drl.sanity", "run", tuple(a.methods), a.steps))
+    s = sub.add_parser("sac-vs-sb3", help="this project's SAC against Stable-Baselines3's SAC, same budget")
+    s.add_argument("--episodes", type=int, default=60, help="training episodes per seed (default 60)")
+    s.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    s.add_argument("--slots", type=int, default=100, help="horizon T (default 100, the paper's)")
+    s.set_defaults(func=lambda a: _call("solvers.drl.sb3_compare", "run", a.episodes, tuple(a.seeds),
+                                        {"horizon.slots": a.slots}))
+
+
+def _call(module: str, fn: str, *args) -> int:
+    import importlib
+
+    getattr(importlib.import_module(module), fn)(*args)
+    return 0
+
+
+# One entry per subcommand group: a function that adds its parsers (with func=...) to the subparsers.
+_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_physics, _add_solvers]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
