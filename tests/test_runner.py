@@ -440,3 +440,19 @@ def test_help_and_dry_run(tmp_path, capsys):
     assert not cache.exists()
     assert main(["reproduce", "--dry-run", "--results", str(tmp_path / "r")]) == 0
     assert "fig6_power" in capsys.readouterr().out and not (tmp_path / "r").exists()
+
+
+def test_results_of_an_older_code_version_are_used_only_when_asked(tmp_path, monkeypatch, capsys):
+    f = write(tmp_path, BASE)
+    spec = load_study(f).spec("quick")
+    cache = tmp_path / "c"
+    run_study(spec, cache, progress=False)
+    real = expand_mod.code_version
+    monkeypatch.setattr(expand_mod, "code_version", lambda fam: real(fam) + "-edited")
+    assert load(spec, cache=cache).empty and len(plan_study(spec, cache).pending) == 8
+    old = load(spec, cache=cache, stale=True)
+    assert len(old) == 8 and old["stale"].all()
+    assert main(["study", "plot", str(f), "--cache", str(cache), "--out", str(tmp_path / "figs")]) == 1
+    assert "--stale" in capsys.readouterr().err
+    assert main(["study", "plot", str(f), "--cache", str(cache), "--out", str(tmp_path / "figs"), "--stale"]) == 0
+    assert (tmp_path / "figs" / "tiny.pdf").is_file()

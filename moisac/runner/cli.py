@@ -25,6 +25,10 @@ run's resolved configuration and the solver code's version, so a run is never co
 REPRO_HELP = """Every study in studies/: check them all, run each (resumable), plot each into paper_figs/."""
 
 
+_STALE = ("also use results of an older code version for runs not done under the current one (the solver "
+          "or physics code changed since); they are marked stale")
+
+
 def _common(p: argparse.ArgumentParser, cache: bool = True) -> None:
     p.add_argument("--profile", default="quick", help="profile of the study file: quick (default) or paper")
     if cache:
@@ -62,6 +66,7 @@ def add_parsers(sub) -> None:
     pl.add_argument("file", metavar="FILE")
     _common(pl)
     pl.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
+    pl.add_argument("--stale", action="store_true", help=_STALE)
     pl.set_defaults(func=_cmd_plot)
     tb = ss.add_parser("table", help="mean and 95%% CI over seeds, optionally as CSV",
                        description="Print the mean and Student-t 95%% CI over seeds per method and sweep point.")
@@ -69,6 +74,7 @@ def add_parsers(sub) -> None:
     _common(tb)
     tb.add_argument("--csv", default=None, metavar="PATH", help="also write the table as CSV")
     tb.add_argument("--runs", action="store_true", help="one row per run instead of the summary")
+    tb.add_argument("--stale", action="store_true", help=_STALE)
     tb.set_defaults(func=_cmd_table)
 
     rp = sub.add_parser("reproduce", help="run and plot every study in studies/ (the paper's figures)",
@@ -156,18 +162,24 @@ def _cmd_status(args) -> int:
 
 def _cmd_plot(args) -> int:
     from .plots import plot_study
-    from .study import plan_study
+    from .study import plan_study, stale_index
 
     spec = _spec(args)
     p = plan_study(spec, args.cache)
-    if not p.done:
-        print(f"moisac: {spec.name} [{spec.profile}]: no run is done yet; run `moisac study run {args.file}`",
+    idx = stale_index(p.cache) if p.pending else {}
+    old = sum(r.base_key in idx for r in p.pending)
+    usable = len(p.done) + (old if args.stale else 0)
+    hint = (f"; {old} of the others were computed by an older version of the code (--stale uses them)"
+            if old and not args.stale else "")
+    if not usable:
+        print(f"moisac: {spec.name} [{spec.profile}]: no run is done yet{hint}; run `moisac study run {args.file}`",
               file=sys.stderr)
         return 1
-    if p.pending:
-        print(f"moisac: warning: {len(p.pending)} of {len(p.unique)} runs not done; plotting the done ones",
+    if usable < len(p.unique) or hint:
+        print(f"moisac: warning: {len(p.unique) - len(p.done)} of {len(p.unique)} runs not done under the current "
+              f"code{hint or (f', {old} taken from an older version' if old else '')}; plotting what there is",
               file=sys.stderr)
-    for path in plot_study(spec, args.cache, args.out):
+    for path in plot_study(spec, args.cache, args.out, stale=args.stale):
         print(path)
     return 0
 
@@ -178,7 +190,7 @@ def _cmd_table(args) -> int:
     from .results import load, summarize
 
     spec = _spec(args)
-    df = load(spec, cache=args.cache)
+    df = load(spec, cache=args.cache, stale=args.stale)
     table = df if args.runs else summarize(df, metrics=spec.metrics)
     with pd.option_context("display.width", 200, "display.max_columns", 50, "display.max_rows", 500):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))

@@ -30,7 +30,7 @@ from moisac.scenario import Scenario
 
 from .schema import Spec
 
-__all__ = ["Run", "JobPlan", "expand", "group", "code_version", "run_key", "FORMAT"]
+__all__ = ["Run", "JobPlan", "expand", "group", "code_version", "run_key", "base_key", "FORMAT"]
 
 FORMAT = 1  # the layout of a run's result; bump when it changes
 
@@ -79,6 +79,11 @@ def run_key(config: dict[str, Any]) -> str:
     return hashlib.sha256(_canonical(config).encode()).hexdigest()[:16]
 
 
+def base_key(config: dict[str, Any]) -> str:
+    """The key of the config with its code version left out."""
+    return run_key({k: v for k, v in config.items() if k != "version"})
+
+
 def _plain(v: Any) -> Any:
     if isinstance(v, (list, tuple)):
         return [_plain(x) for x in v]
@@ -102,6 +107,7 @@ class Run:
     trajectory: bool
     config: str  # canonical JSON of the hashed config
     key: str
+    base_key: str = ""  # the key without the code version: finds results of older code (see results.load)
 
     @property
     def hp_dict(self) -> dict[str, Any]:
@@ -148,7 +154,7 @@ def resolve_run(spec: Spec, method: str, point: dict[str, Any], seed: int) -> Ru
                tuple(sorted(hp_full.items())) if hp_full else None,
                spec.run["episodes"] if fam == "drl" else 0, spec.run["eval_episodes"],
                spec.run["eval_every"] if fam == "drl" else 0, knowledge if fam == "convex" else "full",
-               spec.run["trajectory"], text, run_key(json.loads(text)))
+               spec.run["trajectory"], text, run_key(json.loads(text)), base_key(cfg))
 
 
 def expand(spec: Spec) -> list[Run]:

@@ -63,6 +63,8 @@ def _color(m: str, i: int) -> str:
 
 
 def _fmt(v: Any) -> str:
+    if isinstance(v, tuple) and len(v) == 2 and v[0] == v[1] and isinstance(v[0], float):
+        return _fmt(v[0])  # an lr sweep value (actor, critic) with both equal
     if isinstance(v, tuple):
         return "(" + ", ".join(_fmt(x) for x in v) + ")"
     if isinstance(v, float):
@@ -101,7 +103,10 @@ def _legend(fig, axes, ncol=None):
             if l not in handles:
                 handles[l] = h
                 labels.append(l)
-    if labels:
+    if labels and fig.get_figwidth() <= WIDTHS["single"] + 0.01:  # single column: inside, not wider
+        axes[0].legend([handles[l] for l in labels], labels, fontsize=5, ncol=1 if len(labels) < 5 else 2,
+                       framealpha=0.7, loc="best")
+    elif labels:
         fig.legend([handles[l] for l in labels], labels, loc="lower center", ncol=ncol or min(len(labels), 6),
                    bbox_to_anchor=(0.5, 1.0), frameon=False)
 
@@ -131,6 +136,7 @@ def _bars(spec: Spec, df: pd.DataFrame, panels: list[str]):
     cats = [()] if not keys else list(dict.fromkeys(tuple(r[k] for k in keys) for _, r in s.iterrows()))
     width = 0.8 / (len(methods) if len(cats) > 1 else 1)
     for ax, m in zip(axes, panels):
+        base = _bar_base(s, m)
         for j, meth in enumerate(methods):
             sub = s[s["method"] == meth]
             for c, cat in enumerate(cats):
@@ -139,7 +145,7 @@ def _bars(spec: Spec, df: pd.DataFrame, panels: list[str]):
                     continue
                 x = (c + (j - (len(methods) - 1) / 2) * width) if len(cats) > 1 else j
                 err = row[f"{m}_ci"].iloc[0]
-                ax.bar(x, row[m].iloc[0], width=width * 0.9, color=_color(meth, j),
+                ax.bar(x, row[m].iloc[0] - base, bottom=base, width=width * 0.9, color=_color(meth, j),
                        hatch="//" if fam.get(meth) != "drl" else None, edgecolor="white", linewidth=0.3,
                        yerr=None if err != err else err, capsize=2, error_kw={"elinewidth": 0.7},
                        label=LABELS.get(meth, meth) if c == 0 else None)
@@ -149,18 +155,20 @@ def _bars(spec: Spec, df: pd.DataFrame, panels: list[str]):
         else:
             ax.set_xticks(range(len(methods)), [LABELS.get(x, x) for x in methods], rotation=45, ha="right")
         ax.set_ylabel(METRIC_LABELS[m])
-        _set_ylim(ax, s, m)
+        if base:
+            ax.set_ylim(bottom=base)
     if len(cats) > 1:
         _legend(fig, axes)
     return fig
 
 
-def _set_ylim(ax, s: pd.DataFrame, m: str) -> None:
+def _bar_base(s: pd.DataFrame, m: str) -> float:
+    """0, or for metrics that are all negative (dB) a floor below the lowest CI, so bars rise from it."""
     lo = (s[m] - s[f"{m}_ci"].fillna(0)).min()
     hi = (s[m] + s[f"{m}_ci"].fillna(0)).max()
-    if lo < 0 and hi <= 0:  # dB values: bars from the bottom of the range
-        pad = 0.1 * (hi - lo or 1)
-        ax.set_ylim(lo - pad, min(0, hi + pad))
+    if lo < 0 and hi <= 0:
+        return float(np.floor((lo - 0.1 * (hi - lo or 1)) / 5) * 5)
+    return 0.0
 
 
 def _lines(spec: Spec, df: pd.DataFrame, panels: list[str]):
@@ -196,12 +204,12 @@ def _smooth(y: np.ndarray, w: int) -> np.ndarray:
     return pd.Series(y).rolling(w, min_periods=1).mean().to_numpy()
 
 
-def _curves(spec: Spec, df: pd.DataFrame, panels: list[str], cache):
+def _curves(spec: Spec, df: pd.DataFrame, panels: list[str], cache, stale: bool = False):
     from .results import ci95
 
     plt, fig, axes = _panels(spec, len(panels))
     src = spec.plot.get("source", "train")
-    c = curves(spec, cache=cache) if src == "train" else eval_curves(spec, cache=cache)
+    c = curves(spec, cache=cache, stale=stale) if src == "train" else eval_curves(spec, cache=cache, stale=stale)
     hue = spec.plot.get("hue", "method")
     others = _other_keys(spec, {hue})
     w = spec.plot.get("smooth", 1 if src == "eval" else max(1, spec.run["episodes"] // 20))
@@ -234,10 +242,10 @@ def _curves(spec: Spec, df: pd.DataFrame, panels: list[str], cache):
     return fig
 
 
-def _trajectory(spec: Spec, df: pd.DataFrame, cache):
+def _trajectory(spec: Spec, df: pd.DataFrame, cache, stale: bool = False):
     from moisac.scenario import Scenario
 
-    tr = trajectories(spec, cache=cache)
+    tr = trajectories(spec, cache=cache, stale=stale)
     x = spec.plot.get("x") or (spec.sweep_keys[0] if spec.sweep_keys else None)
     vals = list(dict.fromkeys(tr[x])) if x else [None]
     plt, fig, axes = _panels(spec, len(vals), width=spec.plot.get("width", "double" if len(vals) > 1 else "single"),
@@ -284,9 +292,11 @@ def _pareto(spec: Spec, df: pd.DataFrame):
     return fig
 
 
-def plot_study(spec: Spec, cache: str | Path | None = None, out_dir: str | Path = "paper_figs") -> list[Path]:
-    """Draw the study's figure from its done runs; writes <out_dir>/<name>.png and .pdf."""
-    df = load(spec, cache=cache)
+def plot_study(spec: Spec, cache: str | Path | None = None, out_dir: str | Path = "paper_figs",
+               stale: bool = False) -> list[Path]:
+    """Draw the study's figure from its done runs (with `stale`, also results of older code versions,
+    see results.load); writes <out_dir>/<name>.png and .pdf."""
+    df = load(spec, cache=cache, stale=stale)
     if df.empty:
         raise RuntimeError(f"{spec.name} [{spec.profile}]: no run is done yet; run `moisac study run` first")
     panels = list(spec.plot.get("panels") or spec.metrics)
@@ -296,9 +306,9 @@ def plot_study(spec: Spec, cache: str | Path | None = None, out_dir: str | Path 
     elif kind == "lines":
         fig = _lines(spec, df, panels)
     elif kind == "curves":
-        fig = _curves(spec, df, panels, cache)
+        fig = _curves(spec, df, panels, cache, stale)
     elif kind == "trajectory":
-        fig = _trajectory(spec, df, cache)
+        fig = _trajectory(spec, df, cache, stale)
     else:
         fig = _pareto(spec, df)
     if spec.plot.get("title"):

@@ -8,6 +8,7 @@ hence the same directory), so the final numbers equal those of an uninterrupted 
 
 from __future__ import annotations
 
+import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +18,7 @@ from .cache import Cache
 from .expand import JobPlan, Run, expand, group, unique
 from .schema import Spec
 
-__all__ = ["default_cache", "StudyPlan", "plan_study", "run_study", "RunSummary"]
+__all__ = ["default_cache", "StudyPlan", "plan_study", "run_study", "RunSummary", "stale_index"]
 
 
 def default_cache(spec: Spec, root: str | Path | None = None) -> Path:
@@ -42,6 +43,28 @@ def plan_study(spec: Spec, cache_root: str | Path | None = None) -> StudyPlan:
     done = [r for r in uniq if cache.done(r.key)]
     pending = [r for r in uniq if not cache.done(r.key)]
     return StudyPlan(spec, cache, runs, uniq, done, pending)
+
+
+def stale_index(cache: Cache) -> dict[str, str]:
+    """Version-free key -> key of a done run (the newest), for results of an older code version."""
+    from .expand import base_key
+
+    out: dict[str, tuple[float, str]] = {}
+    runs = cache.root / "runs"
+    if not runs.is_dir():
+        return {}
+    for d in runs.iterdir():
+        done = d / "done"
+        if not done.exists():
+            continue
+        try:
+            cfg = json.loads((d / "config.json").read_text())
+        except (OSError, ValueError):
+            continue
+        b, t = base_key(cfg), done.stat().st_mtime
+        if b not in out or out[b][0] < t:
+            out[b] = (t, d.name)
+    return {b: k for b, (_, k) in out.items()}
 
 
 def _result(run: Run, data: dict[str, Any], k: int, job_key: str) -> dict[str, Any]:
