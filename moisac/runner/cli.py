@@ -25,6 +25,7 @@ run's resolved configuration and the solver code's version, so a run is never co
 REPRO_HELP = """Every study in studies/: check them all, run each (resumable), plot each into paper_figs/."""
 
 
+_FILE = "a study file (.toml), or the name of one in studies/ (fig6_power)"
 _STALE = ("also use results of an older code version for runs not done under the current one (the solver "
           "or physics code changed since); they are marked stale")
 
@@ -52,25 +53,25 @@ def add_parsers(sub) -> None:
     r = ss.add_parser("run", help="compute the runs of a study that are not done yet",
                       description="Validate FILE, expand it into runs, group them into batched jobs and compute "
                                   "those not in the cache. Safe to kill and rerun: nothing done is recomputed.")
-    r.add_argument("file", metavar="FILE")
+    r.add_argument("file", metavar="FILE", help=_FILE)
     _common(r)
     _exec(r)
     r.add_argument("--dry-run", action="store_true", help="validate and list the runs and jobs; start nothing")
     r.set_defaults(func=_cmd_run)
     st = ss.add_parser("status", help="done and pending runs of a study", description="Done / pending runs per method.")
-    st.add_argument("file", metavar="FILE")
+    st.add_argument("file", metavar="FILE", help=_FILE)
     _common(st)
     st.set_defaults(func=_cmd_status)
     pl = ss.add_parser("plot", help="draw the study's figure (PNG and PDF)",
                        description="Draw the figure of FILE from its done runs into --out (PNG and PDF).")
-    pl.add_argument("file", metavar="FILE")
+    pl.add_argument("file", metavar="FILE", help=_FILE)
     _common(pl)
     pl.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
     pl.add_argument("--stale", action="store_true", help=_STALE)
     pl.set_defaults(func=_cmd_plot)
     tb = ss.add_parser("table", help="mean and 95%% CI over seeds, optionally as CSV",
                        description="Print the mean and Student-t 95%% CI over seeds per method and sweep point.")
-    tb.add_argument("file", metavar="FILE")
+    tb.add_argument("file", metavar="FILE", help=_FILE)
     _common(tb)
     tb.add_argument("--csv", default=None, metavar="PATH", help="also write the table as CSV")
     tb.add_argument("--runs", action="store_true", help="one row per run instead of the summary")
