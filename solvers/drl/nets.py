@@ -109,7 +109,7 @@ class Critic(nn.Module):
 class GaussianActor(nn.Module):
     """SAC's squashed Gaussian policy: a = tanh(mu + sigma xi), with its log-density (Haarnoja et al. 2018)."""
 
-    LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+    LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # clamped, as the SAC paper's code and Stable-Baselines3 do
 
     def __init__(self, K: int, obs_dim: int, act_dim: int, generators, hidden: int = 256, dtype=torch.float32):
         super().__init__()
@@ -120,7 +120,7 @@ class GaussianActor(nn.Module):
         """Action (K, B, A) and log pi (K, B); xi ~ N(0, I) of the action's shape, or None for the mean."""
         out = self.net(s)
         mu, log_std = out[..., : self.act_dim], out[..., self.act_dim:]
-        log_std = self.LOG_STD_MIN + 0.5 * (self.LOG_STD_MAX - self.LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+        log_std = log_std.clamp(self.LOG_STD_MIN, self.LOG_STD_MAX)
         u = mu if xi is None else mu + log_std.exp() * xi
         a = torch.tanh(u)
         if xi is None:
