@@ -113,7 +113,9 @@ def _run_baseline(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from solvers import api
-    from solvers.drl.train import EVAL_FIELDS, _atomic_write, _write_csv
+    from solvers.drl.train import EVAL_FIELDS, _write_csv
+
+    from .atomic import atomic_write
 
     sc = _scenario(args)
     if args.hp:
@@ -125,7 +127,7 @@ def _run_baseline(args: argparse.Namespace) -> int:
     res = api.run(job, out, progress=not args.quiet)
     spec = {"method": args.algo, "seeds": list(seeds), "eval_episodes": args.eval_episodes,
             "knowledge": args.knowledge, "scenario": sc.to_dict()}
-    _atomic_write(out / "spec.json", lambda f: f.write(json.dumps(spec, indent=1).encode()))
+    atomic_write(out / "spec.json", lambda f: f.write(json.dumps(spec, indent=1).encode()))
     _write_csv(out / "eval.csv", EVAL_FIELDS, res["eval"])
     _print_eval(args.algo, f"{args.eval_episodes} evaluation episode(s) ({args.knowledge} channel knowledge)",
                 len(seeds), str(out), res["eval"])

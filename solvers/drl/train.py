@@ -18,8 +18,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -28,6 +26,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from moisac.atomic import atomic_write
 from moisac.scenario import Scenario
 from moisac.vec import BatchedIRSISACEnv
 
@@ -126,20 +125,6 @@ def _make_agent(spec: TrainSpec, obs_dim: int, act_dim: int):
                dtype=resolve_dtype(spec.dtype), schedules=spec.schedules)
 
 
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _write_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
     import io
 
@@ -147,7 +132,7 @@ def _write_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
     w = csv.DictWriter(buf, fieldnames=fields)
     w.writeheader()
     w.writerows(rows)
-    _atomic_write(path, lambda f: f.write(buf.getvalue().encode()))
+    atomic_write(path, lambda f: f.write(buf.getvalue().encode()))
 
 
 class _Episode:
@@ -251,7 +236,7 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
             raise
         except Exception as e:  # a truncated or foreign file
             raise CheckpointError(f"{ckpt_path}: cannot be read as a moisac checkpoint ({type(e).__name__}: {e})") from None
-    _atomic_write(spec_path, lambda f: f.write(json.dumps(spec.to_dict(), indent=1).encode()))
+    atomic_write(spec_path, lambda f: f.write(json.dumps(spec.to_dict(), indent=1).encode()))
 
     def save(episode: int) -> None:
         ck = {"key": spec.key(), "episode": episode, "steps": steps, "episodes": ep_rows, "eval": eval_rows,
@@ -260,7 +245,7 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
         if agent is not None:
             ck["agent"] = agent.state_dict()
             ck["buffer"] = buffer.state_dict()
-        _atomic_write(ckpt_path, lambda f: torch.save(ck, f))
+        atomic_write(ckpt_path, lambda f: torch.save(ck, f))
         _write_csv(out / "episodes.csv", EPISODE_FIELDS, ep_rows)
         _write_csv(out / "eval.csv", EVAL_FIELDS, eval_rows)
 
