@@ -3,6 +3,7 @@
 Subcommands (each one a function registered in `_COMMANDS`): ``physics`` (below), ``train`` (ms per
 agent-update, fraction of the fp32 matmul peak, cost of K agents; `solvers.drl.bench`), ``convex``
 (ms per slot of each per-slot solver, cached vs fresh problems; `solvers.convex.bench`),
+``paper-cost`` (one paper-profile training run, extrapolated from measured episodes),
 ``pendulum`` (the DRL agents on Gymnasium's Pendulum-v1, a sanity check; `solvers.drl.sanity`) and
 ``sac-vs-sb3`` (this project's SAC against Stable-Baselines3's on the same budget; `solvers.drl.sb3_compare`).
 
@@ -168,6 +169,11 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--K", type=int, nargs="+", default=[1, 4, 16], help="agent counts (default 1 4 16)")
     t.add_argument("--seconds", type=float, default=2.0, help="timed seconds per measurement (default 2)")
     t.set_defaults(func=lambda a: _call("solvers.drl.bench", "run", a.method, tuple(a.K), a.seconds))
+    pc = sub.add_parser("paper-cost", help="cost of one paper-profile training run (4500 episodes of T = 100)")
+    pc.add_argument("--methods", nargs="+", default=["gdmddpg", "ddpg", "sac"])
+    pc.add_argument("--K", type=int, nargs="+", default=[1, 4])
+    pc.add_argument("--episodes", type=int, default=2, help="measured episodes (default 2)")
+    pc.set_defaults(func=lambda a: _call("solvers.drl.bench", "paper_cost", tuple(a.methods), tuple(a.K), a.episodes))
     c = sub.add_parser("convex", help="per-slot convex solvers: ms per slot, cached vs fresh cvxpy problems")
     c.set_defaults(func=lambda a: _call("solvers.convex.bench", "run"))
     p = sub.add_parser("pendulum", help="sanity check: the DRL agents on Gymnasium's Pendulum-v1")
