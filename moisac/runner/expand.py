@@ -40,7 +40,10 @@ _CORE = ["moisac/scenario.py", "moisac/physics.py", "moisac/mdp.py", "moisac/env
 _FAMILY = {
     "drl": ["solvers/drl/common.py", "solvers/drl/diffusion.py", "solvers/drl/gdmddpg.py", "solvers/drl/nets.py",
             "solvers/drl/optim.py", "solvers/drl/presets.py", "solvers/drl/replay.py", "solvers/drl/sac.py",
-            "solvers/drl/train.py"],
+            "solvers/drl/train.py",
+            # the hybrid presets' per-slot solver (a change there must not reuse their cached results)
+            "solvers/convex/hybrid.py", "solvers/convex/slot.py", "solvers/convex/closed_forms.py",
+            "solvers/convex/irs_step.py"],
     "convex": "solvers/convex",  # every module but bench.py
     "heuristic": ["solvers/heuristic.py"],
 }
