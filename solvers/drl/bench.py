@@ -81,20 +81,21 @@ def run(method: str = "gdmddpg", Ks=(1, 4, 16), seconds: float = 2.0) -> None:
 
 def paper_cost(methods=("gdmddpg", "ddpg", "sac"), Ks=(1, 4), episodes: int = 2) -> None:
     """Seconds per training episode at the paper's sizes (T = 100, Table I hyperparameters, one update
-    per slot from the first slot on) and what that makes a paper-profile run of 4500 episodes."""
+    per slot) and what that makes a paper-profile run of 4500 episodes. Two warm-up episodes fill the
+    buffer past a batch; the `episodes` after them, every slot with its update, are timed."""
     import tempfile
 
     from .train import make_spec, train
 
-    print(f"paper profile: {episodes} measured episodes of T = 100 per job, extrapolated to N_e = 4500 "
-          f"(updates from the first slot on, so every slot pays for its update)")
+    print(f"paper profile: {episodes} timed episodes of T = 100 per job (after 2 warm-up episodes), "
+          f"extrapolated to N_e = 4500, one update per slot")
     print(f"{'method':<10}{'K':>4}{'s/episode':>11}{'h per paper run (K agents)':>29}{'h per agent':>13}")
     for m in methods:
         for K in Ks:
-            spec = make_spec(m, episodes, list(range(K)), hp_overrides={"learning_starts": 128},
+            spec = make_spec(m, episodes + 2, list(range(K)), hp_overrides={"learning_starts": 0},
                              eval_every=0, eval_episodes=1, checkpoint_every=10 ** 9)
+            stamps: dict[int, float] = {}
             with tempfile.TemporaryDirectory() as d:
-                t = time.perf_counter()
-                train(spec, d, progress=False)
-                dt = (time.perf_counter() - t) / episodes
+                train(spec, d, progress=False, on_episode=lambda done: stamps.__setitem__(done, time.perf_counter()))
+            dt = (stamps[episodes + 2] - stamps[2]) / episodes
             print(f"{m:<10}{K:>4}{dt:>11.2f}{dt * 4500 / 3600:>29.1f}{dt * 4500 / 3600 / K:>13.2f}")
