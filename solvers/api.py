@@ -4,7 +4,11 @@ A `Job` names a method, K scenario/seed pairs and a budget; `run(job, out)` trai
 evaluates (per-slot convex baselines, closed-form heuristics) and returns rows in one format:
 
     {"episodes": [training rows, empty for methods that do not learn],
-     "eval": [{"episode", "agent", "seed", "return", "rate", "gain_db", "energy", "penalties"}, ...]}
+     "eval": [{"episode", "agent", "seed", "return", "rate", "gain_db", "energy", "penalties",
+               "rate_bound", "gain_bound_db"}, ...]}
+
+rate_bound and gain_bound_db are the per-slot upper bounds at the positions the method flew
+(`solvers.convex.bounds`), so a table can say "method X reaches Y% of the per-slot bound".
 
 Every method is evaluated on the same fresh episodes: agent k with seed s sees the environment seeds
 1_000_003 + 1000 s + e, e = 0..eval_episodes-1. A figure never needs to know the family of a method.
@@ -68,7 +72,7 @@ class Job:
 
 
 def _mean_eval(method_rows: list[dict], episode: int, k: int, seed: int) -> dict:
-    keys = ("return", "rate", "gain_db", "energy", "penalties")
+    keys = ("return", "rate", "gain_db", "energy", "penalties", "rate_bound", "gain_bound_db")
     return {"episode": episode, "agent": k, "seed": seed, **{m: float(np.mean([r[m] for r in method_rows])) for m in keys}}
 
 
@@ -90,6 +94,8 @@ def run(job: Job, out: str | Path, progress: bool = True) -> dict[str, list[dict
 
 
 def _episode(job: Job, sc: Scenario, env_seed: int) -> dict:
+    from .convex.bounds import episode_bounds
+
     if family(job.method) == "convex":
         from .convex import run_episode
 
@@ -101,13 +107,16 @@ def _episode(job: Job, sc: Scenario, env_seed: int) -> dict:
 
         env, pol = IRSISACEnv(sc), SensingOptimalPolicy(sc)
         obs, _ = env.reset(seed=env_seed)
-        acc: dict[str, list] = {k: [] for k in ("rate", "gain_db", "energy", "violation", "reward")}
+        acc: dict[str, list] = {k: [] for k in ("rate", "gain_db", "energy", "violation", "reward", "position")}
         for _ in range(sc.horizon.slots):
             obs, r, _, _, info = env.step(pol(obs)[0].astype(np.float32))
-            for k in ("rate", "gain_db", "energy", "violation"):
+            for k in ("rate", "gain_db", "energy", "violation", "position"):
                 acc[k].append(info[k])
             acc["reward"].append(r)
         ep = {k: np.array(v) for k, v in acc.items()}
+    # The per-slot bounds at the positions flown (the same function for every family).
+    b = episode_bounds(sc, env_seed, ep["position"])
     return {"return": float(np.sum(ep["reward"])), "rate": float(np.mean(ep["rate"])),
             "gain_db": float(np.mean(ep["gain_db"])), "energy": float(np.mean(ep["energy"])),
-            "penalties": float(np.sum(ep["violation"]))}
+            "penalties": float(np.sum(ep["violation"])), "rate_bound": float(np.mean(b["rate_bound"])),
+            "gain_bound_db": float(np.mean(b["gain_bound_db"]))}

@@ -54,7 +54,7 @@ from moisac.scenario import ConfigError, Scenario, coerce
 
 __all__ = ["METRICS", "PLOT_KINDS", "Spec", "Study", "load_study", "find_study", "studies_dir"]
 
-METRICS = ("return", "rate", "gain_db", "energy", "penalties")
+METRICS = ("return", "rate", "gain_db", "energy", "penalties", "rate_bound", "gain_bound_db")
 PLOT_KINDS = ("bars", "lines", "curves", "trajectory", "pareto")
 SPECIAL_SWEEP = ("lr", "schedule", "knowledge")
 

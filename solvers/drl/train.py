@@ -41,7 +41,8 @@ __all__ = ["TrainSpec", "train", "make_spec", "make_env", "load_agent", "rollout
 
 EPISODE_FIELDS = ["episode", "agent", "seed", "return", "rate", "gain_db", "energy", "penalties",
                   "critic_loss", "actor_loss"]
-EVAL_FIELDS = ["episode", "agent", "seed", "return", "rate", "gain_db", "energy", "penalties"]
+EVAL_FIELDS = ["episode", "agent", "seed", "return", "rate", "gain_db", "energy", "penalties", "rate_bound",
+               "gain_bound_db"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -162,14 +163,21 @@ def _to_torch(x: np.ndarray, spec: TrainSpec) -> torch.Tensor:
 
 
 def evaluate(agent, spec: TrainSpec, episodes: int, gens=None) -> list[dict]:
-    """Mean metrics over `episodes` fresh episodes per agent without exploration noise (fixed seeds)."""
+    """Mean metrics over `episodes` fresh episodes per agent without exploration noise (fixed seeds),
+    with the per-slot bounds at the positions the agent flew (`solvers.convex.bounds.episode_bounds`):
+    rate_bound (interference-free, best-phase, water-filled sum rate on the realised channel) and
+    gain_bound_db (the sensing optimum beta_br L^2 M P_max), each averaged over the slots."""
+    from solvers.convex.bounds import episode_bounds
+
     env = make_env(spec)
     T = spec.scenarios[0].horizon.slots
     rows = []
     rng = np.random.default_rng(0)
     for e in range(episodes):
-        obs, _ = env.reset(seed=[1_000_003 + 1000 * s + e for s in spec.seeds])
+        seeds = [1_000_003 + 1000 * s + e for s in spec.seeds]
+        obs, _ = env.reset(seed=seeds)
         acc = _Episode(spec.K)
+        pos = []
         for _ in range(T):
             if agent is None:
                 a = rng.uniform(-1, 1, size=(spec.K, env.single_action_space.shape[0]))
@@ -177,7 +185,12 @@ def evaluate(agent, spec: TrainSpec, episodes: int, gens=None) -> list[dict]:
                 a = agent.act(_to_torch(obs, spec), explore=False, gens=gens).cpu().numpy()
             obs, r, _, _, info = env.step(a)
             acc.add(r, info)
-        rows += acc.rows(e, spec.seeds)
+            pos.append(info["position"])
+        ep_rows = acc.rows(e, spec.seeds)
+        for k, row in enumerate(ep_rows):
+            b = episode_bounds(spec.scenarios[k], seeds[k], np.array(pos)[:, k])
+            row["rate_bound"], row["gain_bound_db"] = float(b["rate_bound"].mean()), float(b["gain_bound_db"].mean())
+        rows += ep_rows
     return rows
 
 
