@@ -151,3 +151,19 @@ def test_front_table_toy():
     assert t.loc["a", "expected_utility"] == pytest.approx(0.5)
     with pytest.raises(KeyError):
         front_table(df.drop(columns="energy"))
+
+
+def test_best_for_weight_picks_the_linear_utility_maximiser():
+    from solvers.pareto.indicators import best_for_weight
+
+    # normalised points: A best in rate, B best in gain, C best in energy, D in the middle
+    Z = np.array([[0.0, 0.9, 0.9], [0.9, 0.0, 0.9], [0.9, 0.9, 0.0], [0.4, 0.4, 0.4]])
+    F = DEFAULT_NORM.inverse(Z)
+    assert best_for_weight(F, (1, 0, 0)) == 0
+    assert best_for_weight(F, (0, 1, 0)) == 1
+    assert best_for_weight(F, (0, 0, 1)) == 2
+    assert best_for_weight(F, (1 / 3, 1 / 3, 1 / 3)) == 3  # utility 0.6 against 0.4
+    F[3, 0] = np.nan
+    assert best_for_weight(F, (1 / 3, 1 / 3, 1 / 3)) in (0, 1, 2)
+    with pytest.raises(ValueError):
+        best_for_weight(np.full((2, 3), np.nan), (1, 0, 0))

@@ -59,9 +59,10 @@ def results_of(cache: Path, where: bool = True) -> dict[str, dict]:
     """Every done run's result; without `where` (the job and agent index that made it), only the numbers."""
     out = {d.name: json.loads((d / "result.json").read_text()) for d in sorted((cache / "runs").iterdir())
            if (d / "done").exists()}
-    if not where:
-        for r in out.values():
-            del r["job"], r["agent"]
+    for r in out.values():
+        r.pop("job_wall_s")  # a measurement of the machine, not a result
+        if not where:
+            del r["job"], r["agent"], r["job_runs"]
     return out
 
 
@@ -324,7 +325,8 @@ def test_kill_9_mid_study_resumes_to_identical_results(workers, tmp_path):
     assert 0 < n_before < len(results_of(full))
     r = subprocess.run(cmd + ["--cache", str(part)], env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and f"{n_before} cached" in r.stdout
-    assert results_of(part) == results_of(full)
+    # the same numbers; the pending runs may be cut into other jobs than in the uninterrupted study
+    assert results_of(part, where=False) == results_of(full, where=False)
 
 
 def test_process_pool_equals_inline(tmp_path):

@@ -2,7 +2,8 @@
 
     <root>/runs/<run key>/config.json   the resolved config that was hashed
     <root>/runs/<run key>/result.json   {"key", "method", "point", "seed", "eval", "curve", "eval_curve",
-                                         "trajectory", "job", "agent"}
+                                         "trajectory", "job", "agent", "front" (reference methods: the
+                                         run's front), "job_wall_s", "job_runs" (the job's cost)}
     <root>/runs/<run key>/done          written last: a run is done iff this marker exists
     <root>/jobs/<job key>/              the solver's own output directory (DRL: spec.json, episodes.csv,
                                         eval.csv, checkpoint.pt; a killed job resumes from it)

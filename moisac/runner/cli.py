@@ -195,6 +195,13 @@ def _cmd_table(args) -> int:
     table = df if args.runs else summarize(df, metrics=spec.metrics)
     with pd.option_context("display.width", 200, "display.max_columns", 50, "display.max_rows", 500):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+        if spec.plot["kind"] == "pareto" and not args.runs:
+            from .results import pareto_table
+
+            print("\nPareto analysis (solvers.pareto: shared normalisation, reference point 1.1 of the nadir; "
+                  "HV and EU per seed, mean and 95% CI):")
+            print(pareto_table(spec, cache=args.cache, stale=args.stale).to_string(
+                index=False, float_format=lambda v: f"{v:.4g}"))
     if args.csv:
         Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
         table.to_csv(args.csv, index=False)

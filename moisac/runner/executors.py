@@ -43,6 +43,8 @@ def _trajectories(job, out: Path) -> list[list[list[float]]]:
     fam = api.family(job.method)
     seeds = [api.eval_seed(s, 0) for s in job.seeds]
     paths = []
+    if fam == "reference" or api.conditioned(job.method):
+        return [None] * len(job.seeds)  # a front or a weight-conditioned agent: no single flight per run
     if fam == "drl":
         from solvers.drl.train import load_agent, rollout
 
@@ -75,13 +77,19 @@ def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
     """Run one batched job (payload: job, out, runs, trajectory, threads, progress); return its data."""
     from solvers import api
 
+    import time
+
     _limit_threads(payload.get("threads"))
     job, out = payload["job"], Path(payload["out"])
     out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     res = api.run(job, out, progress=payload.get("progress", False))
+    wall = time.perf_counter() - t0
     data = {"runs": list(payload["runs"]), "method": job.method, "episodes": res["episodes"], "eval": res["eval"],
-            "eval_curve": _read_eval_csv(out / "eval.csv") if api.family(job.method) == "drl" else [],
-            "trajectories": _trajectories(job, out) if payload.get("trajectory") else None}
+            "eval_curve": (res["eval_curve"] if "eval_curve" in res else
+                           _read_eval_csv(out / "eval.csv") if api.family(job.method) == "drl" else []),
+            "trajectories": _trajectories(job, out) if payload.get("trajectory") else None,
+            "fronts": res.get("fronts"), "wall_s": wall}
     return data
 
 

@@ -6,7 +6,7 @@ The key of a run is the SHA-256 (first 16 hex digits) of the canonical JSON of i
     {"format", "method", "family", "version", "scenario" (Scenario.to_dict() with the preset's own
      scenario overrides applied), "seed", "eval_episodes", "trajectory",
      DRL only: "hp" (every HParams field after preset + study + sweep), "episodes", "eval_every",
-     convex only: "knowledge"}
+     convex and reference: "knowledge", reference only: "reference" (every ReferenceConfig field)}
 
 `version` is `code_version(family)`: a hash of the source of the method family's solver modules,
 `solvers/api.py` and the physics/MDP core, each parsed with `ast` and with docstrings dropped, so that
@@ -46,6 +46,10 @@ _FAMILY = {
             "solvers/convex/irs_step.py"],
     "convex": "solvers/convex",  # every module but bench.py
     "heuristic": ["solvers/heuristic.py"],
+    # the NSGA reference front: its search, the indicators that pick a point per weight, the per-slot solver
+    "reference": ["solvers/pareto/reference.py", "solvers/pareto/indicators.py", "solvers/convex/hybrid.py",
+                  "solvers/convex/slot.py", "solvers/convex/closed_forms.py", "solvers/convex/irs_step.py",
+                  "solvers/convex/ao.py", "solvers/convex/bs_step.py", "solvers/heuristic.py"],
 }
 
 
@@ -125,6 +129,13 @@ def _freeze(v: Any) -> Any:
     return tuple(_freeze(x) for x in v) if isinstance(v, (list, tuple)) else v
 
 
+def _reference_config(method: str, overrides: dict[str, int], knowledge: str) -> dict[str, Any]:
+    """Every field of the reference search's `ReferenceConfig` (defaults + the study's [reference])."""
+    from solvers.pareto.reference import ReferenceConfig
+
+    return dataclasses.asdict(ReferenceConfig(**{**overrides, "algorithm": method, "knowledge": knowledge}))
+
+
 def resolve_run(spec: Spec, method: str, point: dict[str, Any], seed: int) -> Run:
     from solvers import api
 
@@ -150,13 +161,15 @@ def resolve_run(spec: Spec, method: str, point: dict[str, Any], seed: int) -> Ru
                            "eval_episodes": spec.run["eval_episodes"], "trajectory": spec.run["trajectory"]}
     if fam == "drl":
         cfg.update(hp=hp_full, episodes=spec.run["episodes"], eval_every=spec.run["eval_every"])
-    if fam == "convex":
+    if fam in ("convex", "reference"):
         cfg["knowledge"] = knowledge
+    if fam == "reference":
+        cfg["reference"] = _reference_config(method, spec.reference, knowledge)
     text = _canonical(cfg)
     return Run(method, fam, tuple((k, _freeze(v)) for k, v in point.items()), int(seed), scenario,
                tuple(sorted(hp_full.items())) if hp_full else None,
                spec.run["episodes"] if fam == "drl" else 0, spec.run["eval_episodes"],
-               spec.run["eval_every"] if fam == "drl" else 0, knowledge if fam == "convex" else "full",
+               spec.run["eval_every"] if fam == "drl" else 0, knowledge if fam in ("convex", "reference") else "full",
                spec.run["trajectory"], text, run_key(json.loads(text)), base_key(cfg))
 
 
@@ -205,6 +218,8 @@ class JobPlan:
             if len(set(schedules)) > 1:
                 kw["schedules"] = tuple(schedules)
             kw.update(hp=hp, episodes=r0.episodes, eval_every=r0.eval_every)
+        if self.family == "reference":
+            kw["hp"] = json.loads(r0.config)["reference"]  # the ReferenceConfig of the search
         return api.Job(self.method, tuple(r.scenario for r in self.runs), tuple(r.seed for r in self.runs),
                        eval_episodes=r0.eval_episodes, knowledge=r0.knowledge, device=device, **kw)
 
@@ -212,6 +227,8 @@ class JobPlan:
 def shape_key(r: Run) -> tuple:
     """Runs with the same shape key can share one batched job."""
     hp = tuple((k, v) for k, v in (r.hp or ()) if k not in _PER_AGENT)
+    if r.family == "reference":
+        hp = (("reference", _canonical(json.loads(r.config)["reference"])),)
     return (r.method, r.scenario.shape_key(), r.scenario.horizon.slots, r.episodes, r.eval_episodes, r.eval_every,
             r.knowledge, r.trajectory, hp)
 
@@ -222,15 +239,18 @@ def group(runs: list[Run], max_agents: int = 0, workers: int = 1) -> list[JobPla
     DRL runs of one shape key form one job (K agents), cut into jobs of at most `max_agents` agents
     when it is set. Methods that do not learn gain nothing from a batch (the api evaluates their runs
     one after another), so their groups are cut into `workers` balanced jobs to keep every worker busy;
-    their numbers do not depend on the cut."""
+    their numbers do not depend on the cut. A reference search (NSGA) serves every weight of one seed, so
+    its runs are grouped per seed: one search per job."""
     groups: dict[tuple, list[Run]] = {}
     for r in unique(runs):
-        groups.setdefault(shape_key(r), []).append(r)
+        groups.setdefault(shape_key(r) + ((r.seed,) if r.family == "reference" else ()), []).append(r)
     plans = []
     for members in groups.values():
         fam = members[0].family
         if fam == "drl":
             size = max_agents or len(members)
+        elif fam == "reference":
+            size = len(members)
         else:
             size = -(-len(members) // max(1, workers))
         for i in range(0, len(members), size):

@@ -9,7 +9,9 @@ rate, gain and energy), the kind chosen in the study's [plot] table:
   method or per value of ``plot.hue``, moving average ``plot.smooth``, 95% CI bands over seeds; the
   methods that do not learn are horizontal reference lines at their evaluation mean.
 * ``trajectory``: UAV paths of evaluation episode 0, one panel per value of ``plot.x``.
-* ``pareto``: mean objective vectors of every (method, weight) as 2-D projections, with CIs.
+* ``pareto``: every method's objective vectors (a weighted-sum method's mean per weight, a reference
+  method's front) as three 2-D projections and a 3-D view, non-dominated points filled, hypervolumes
+  in the legend.
 
 Convex baselines are dashed, the closed-form heuristic dotted, DRL methods solid.
 """
@@ -31,17 +33,19 @@ __all__ = ["plot_study", "WIDTHS", "LABELS", "METRIC_LABELS"]
 WIDTHS = {"single": 3.5, "double": 7.16}
 LABELS = {"gdmddpg": "GDMDDPG", "ddpg": "DDPG", "sac": "SAC", "gdm-ddpg": "GDM-DDPG", "gdm-ddpg+np": "GDM-DDPG+NP",
           "comm-only": "Comm.-only", "sens-only": "Sens.-only", "random": "Random", "ao-hover": "AO-hover",
-          "ao-greedy": "AO-greedy", "sensing-optimal": "Sensing-opt."}
+          "ao-greedy": "AO-greedy", "sensing-optimal": "Sensing-opt.", "gdmddpg-cond": "GDMDDPG-cond.",
+          "nsga2": "NSGA-II ref.", "nsga3": "NSGA-III ref.", "hybrid-sac": "Hybrid-SAC", "hybrid-gdmddpg": "Hybrid-GDMDDPG"}
 _COLORS = {"gdmddpg": "#d62728", "ddpg": "#1f77b4", "sac": "#2ca02c", "gdm-ddpg": "#9467bd",
            "gdm-ddpg+np": "#ff7f0e", "comm-only": "#8c564b", "sens-only": "#e377c2", "random": "#7f7f7f",
-           "ao-hover": "#17becf", "ao-greedy": "#bcbd22", "sensing-optimal": "#000000"}
+           "ao-hover": "#17becf", "ao-greedy": "#bcbd22", "sensing-optimal": "#000000", "gdmddpg-cond": "#ff1493",
+           "nsga2": "#4d4d4d", "nsga3": "#4d4d4d"}
 METRIC_LABELS = {"return": "Episode return", "rate": r"Sum rate $R^U$ (bit/s/Hz)",
                  "gain_db": r"Beampattern gain $G$ (dB)", "energy": r"UAV energy $E$ (J/slot)",
                  "penalties": "Boundary penalties"}
 KEY_LABELS = {"scenario.bs.power_dbm": r"$P_{\max}$ (dBm)", "scenario.uav.altitude": r"UAV height $z_r$ (m)",
               "scenario.bs.antennas": "BS antennas $M$", "scenario.reward.zeta": r"Weights $\zeta$",
               "lr": "Learning rate", "schedule": "Noise schedule", "scenario.uav.start": "UAV start"}
-_STYLE = {"drl": "-", "convex": "--", "heuristic": ":"}
+_STYLE = {"drl": "-", "convex": "--", "heuristic": ":", "reference": "-."}
 
 
 def _rc():
@@ -277,19 +281,61 @@ def _trajectory(spec: Spec, df: pd.DataFrame, cache, stale: bool = False):
     return fig
 
 
-def _pareto(spec: Spec, df: pd.DataFrame):
+def _pareto(spec: Spec, df: pd.DataFrame, cache, stale: bool):
+    """Three 2-D projections and a 3-D view of every method's objective vectors: a weighted-sum
+    method's mean over seeds at each weight (95% CI bars in the projections), a reference method's
+    fronts pooled over seeds. Filled markers are non-dominated within the method, hollow ones
+    dominated; the legend gives each method's hypervolume (mean and 95% CI over seeds, shared
+    normalisation and reference point of `solvers.pareto`)."""
+    from solvers.pareto import non_dominated
+
+    from .results import fronts, pareto_table
+
+    pts = fronts(spec, cache=cache, stale=stale)
+    table = pareto_table(spec, cache=cache, stale=stale).set_index("method")
     pairs = [("rate", "gain_db"), ("rate", "energy"), ("gain_db", "energy")]
-    plt, fig, axes = _panels(spec, len(pairs))
-    s = summarize(df, metrics=["rate", "gain_db", "energy"])
-    for ax, (a, b) in zip(axes, pairs):
-        for j, (meth, g) in enumerate(s.groupby("method", sort=False)):
-            ax.errorbar(g[a], g[b], xerr=np.nan_to_num(g[f"{a}_ci"]), yerr=np.nan_to_num(g[f"{b}_ci"]),
-                        linestyle="none", marker="o", color=_color(meth, j), capsize=1.5, elinewidth=0.5,
-                        label=LABELS.get(meth, meth))
-        ax.set_xlabel(METRIC_LABELS[a])
-        ax.set_ylabel(METRIC_LABELS[b])
-    _legend(fig, axes)
+    plt, fig, axes = _panels(spec, 4, width="double", height=spec.plot.get("height") or 4.6)
+    axes[3].remove()
+    ax3 = fig.add_subplot(2, 2, 4, projection="3d")
+    ax3.set_title("(d)", fontsize=7, loc="left")
+    keys = [k for k in spec.sweep_keys]
+    for j, meth in enumerate(dict.fromkeys(pts["method"])):
+        g = pts[pts["method"] == meth]
+        if (g["source"] == "front").all():
+            F = g[list(OBJECTIVES3)].to_numpy(float)
+            ci = np.zeros_like(F)
+        else:
+            s = summarize(g.drop(columns=["source"]), by=["method", *keys], metrics=list(OBJECTIVES3))
+            F = s[list(OBJECTIVES3)].to_numpy(float)
+            ci = np.nan_to_num(s[[f"{m}_ci" for m in OBJECTIVES3]].to_numpy(float))
+        nd = non_dominated(F)
+        c, fam = _color(meth, j), g["family"].iloc[0]
+        hv = table.loc[meth, "hypervolume"] if meth in table.index else math.nan
+        hci = table.loc[meth, "hypervolume_ci"] if meth in table.index else math.nan
+        label = f"{LABELS.get(meth, meth)} (HV {hv:.3f}" + (f" $\\pm$ {hci:.3f})" if hci == hci else ")")
+        mk = "s" if fam == "reference" else ("^" if fam == "convex" else "o")
+        for ax, (a, b) in zip(axes[:3], pairs):
+            ia, ib = OBJECTIVES3.index(a), OBJECTIVES3.index(b)
+            if fam != "reference":
+                ax.errorbar(F[:, ia], F[:, ib], xerr=ci[:, ia], yerr=ci[:, ib], linestyle="none", color=c,
+                            elinewidth=0.4, capsize=1.0, alpha=0.6)
+            ax.scatter(F[nd, ia], F[nd, ib], marker=mk, s=9, color=c, label=label, zorder=3)
+            ax.scatter(F[~nd, ia], F[~nd, ib], marker=mk, s=9, facecolors="none", edgecolors=c, linewidths=0.6,
+                       zorder=3)
+            ax.set_xlabel(METRIC_LABELS[a])
+            ax.set_ylabel(METRIC_LABELS[b])
+        ax3.scatter(F[nd, 0], F[nd, 1], F[nd, 2], marker=mk, s=7, color=c, depthshade=False)
+        ax3.scatter(F[~nd, 0], F[~nd, 1], F[~nd, 2], marker=mk, s=7, facecolors="none", edgecolors=c,
+                    linewidths=0.5, depthshade=False)
+    ax3.set_xlabel("rate", fontsize=6, labelpad=-6)
+    ax3.set_ylabel("G (dB)", fontsize=6, labelpad=-6)
+    ax3.set_zlabel("E (J)", fontsize=6, labelpad=-6)
+    ax3.tick_params(labelsize=5, pad=-2)
+    _legend(fig, axes[:3], ncol=3)
     return fig
+
+
+OBJECTIVES3 = ("rate", "gain_db", "energy")
 
 
 def plot_study(spec: Spec, cache: str | Path | None = None, out_dir: str | Path = "paper_figs",
@@ -310,7 +356,7 @@ def plot_study(spec: Spec, cache: str | Path | None = None, out_dir: str | Path 
     elif kind == "trajectory":
         fig = _trajectory(spec, df, cache, stale)
     else:
-        fig = _pareto(spec, df)
+        fig = _pareto(spec, df, cache, stale)
     if spec.plot.get("title"):
         fig.suptitle(spec.plot["title"], fontsize=8, y=1.08)
     fig.tight_layout()

@@ -4,6 +4,8 @@
     summarize(df)                                 # mean, 95% CI half-width and n per method and point
     curves("fig5_convergence")                    # training curves, one row per (run, episode)
     trajectories("fig10_trajectory")              # UAV paths, one row per (run, slot)
+    fronts("pareto")                              # objective vectors: one per run, or a reference front
+    pareto_table("pareto")                        # hypervolume / expected utility per method, with cost
 
 Sweep values are columns named by their sweep key (``scenario.bs.power_dbm``, ``lr``, ...); list values
 (``reward.zeta``) are tuples. A run that is not done yet has done = False and NaN metrics (``load``
@@ -22,7 +24,8 @@ import pandas as pd
 from .schema import METRICS, Spec, load_study
 from .study import plan_study, stale_index
 
-__all__ = ["load", "curves", "eval_curves", "trajectories", "summarize", "ci95", "to_csv", "resolve_spec"]
+__all__ = ["load", "curves", "eval_curves", "trajectories", "fronts", "pareto_table", "costs", "summarize",
+           "ci95", "to_csv", "resolve_spec"]
 
 CURVE_METRICS = ("return", "rate", "gain_db", "energy", "penalties", "critic_loss", "actor_loss")
 
@@ -90,6 +93,91 @@ def trajectories(study: str | Path | Spec, profile: str = "quick", cache: str | 
         for t, (x, y, z) in enumerate((res or {}).get("trajectory") or []):
             out.append({**base, "t": t, "x": x, "y": y, "z": z})
     return pd.DataFrame(out, columns=["method", "family", *spec.sweep_keys, "seed", "key", "stale", "t", "x", "y", "z"])
+
+
+def fronts(study: str | Path | Spec, profile: str = "quick", cache: str | Path | None = None,
+           stale: bool = False) -> pd.DataFrame:
+    """The objective vectors (rate, gain_db, energy) behind the Pareto analysis, one row per point.
+
+    A weighted-sum method (any DRL or convex method run at a sweep point) gives one point per run
+    (source "run", its sweep values filled in). A reference method (NSGA) gives its whole front per
+    seed (source "front", the sweep columns NaN): every run of one seed carries the same front, which
+    is listed once."""
+    spec = resolve_spec(study, profile)
+    out, seen = [], set()
+    for r, base, res in _rows(spec, cache, stale):
+        if res is None:
+            continue
+        if res.get("front") is not None:
+            tag = (r.method, r.seed, res.get("job"))
+            if tag in seen:
+                continue
+            seen.add(tag)
+            row0 = {**base, **{k: None for k in spec.sweep_keys}, "source": "front"}
+            out += [{**row0, "rate": f[0], "gain_db": f[1], "energy": f[2]} for f in res["front"]]
+        else:
+            ev = res["eval"]
+            out.append({**base, "source": "run", **{m: float(ev[m]) for m in ("rate", "gain_db", "energy")}})
+    return pd.DataFrame(out, columns=["method", "family", *spec.sweep_keys, "seed", "key", "stale", "source", "rate",
+                                      "gain_db", "energy"])
+
+
+def costs(study: str | Path | Spec, profile: str = "quick", cache: str | Path | None = None,
+          stale: bool = False) -> pd.DataFrame:
+    """What each method's results cost: per method, the number of runs, of batched jobs, of trained
+    agents (DRL: a weight-conditioned preset trains one agent per seed, a weighted-sum preset one per
+    run) and the jobs' summed wall-clock seconds (`job_wall_s`, as measured by the worker; NaN for
+    results of a cache written before it was recorded)."""
+    from solvers import api
+
+    spec = resolve_spec(study, profile)
+    acc: dict[str, dict[str, Any]] = {}
+    for r, _, res in _rows(spec, cache, stale):
+        if res is None:
+            continue
+        a = acc.setdefault(r.method, {"method": r.method, "runs": 0, "jobs": {}, "agents": set()})
+        a["runs"] += 1
+        a["jobs"][res.get("job")] = res.get("job_wall_s")
+        if r.family == "drl":
+            a["agents"].add((res.get("job"), r.seed) if api.conditioned(r.method) else r.key)
+    rows = []
+    for a in acc.values():
+        walls = [w for w in a["jobs"].values()]
+        wall = math.nan if any(w is None for w in walls) else float(sum(walls))
+        rows.append({"method": a["method"], "runs": a["runs"], "jobs": len(a["jobs"]),
+                     "trained_agents": len(a["agents"]), "wall_s": wall})
+    return pd.DataFrame(rows, columns=["method", "runs", "jobs", "trained_agents", "wall_s"])
+
+
+def pareto_table(study: str | Path | Spec, profile: str = "quick", cache: str | Path | None = None,
+                 stale: bool = False, n_partitions: int = 4, level: float = 0.95) -> pd.DataFrame:
+    """Per method: the hypervolume and expected utility (`solvers.pareto`, shared normalisation and
+    reference point) of each seed's point set (a weighted-sum method: its runs over the sweep; a
+    reference method: its front), as the mean and CI half-width over seeds; the hypervolume of the
+    method's pooled points over all seeds; the points and how many are non-dominated; and the cost
+    (`costs`). Sorted by mean hypervolume, best first."""
+    from solvers.pareto import expected_utility, hypervolume, non_dominated, weights
+
+    df = fronts(study, profile, cache, stale)
+    cols = ["method", "n_seeds", "hypervolume", "hypervolume_ci", "expected_utility", "expected_utility_ci",
+            "pooled_hypervolume", "n_points", "n_nondominated", "trained_agents", "wall_s"]
+    if df.empty:
+        return pd.DataFrame(columns=cols)
+    W = weights(n_partitions)
+    cost = costs(study, profile, cache, stale).set_index("method")
+    rows = []
+    for m, g in df.groupby("method", sort=False):
+        by_seed = [gs[["rate", "gain_db", "energy"]].to_numpy(float) for _, gs in g.groupby("seed")]
+        hv = [hypervolume(F) for F in by_seed]
+        eu = [expected_utility(F, W) for F in by_seed]
+        pts = g[["rate", "gain_db", "energy"]].to_numpy(float)
+        rows.append({"method": m, "n_seeds": len(by_seed), "hypervolume": float(np.mean(hv)),
+                     "hypervolume_ci": ci95(hv, level), "expected_utility": float(np.mean(eu)),
+                     "expected_utility_ci": ci95(eu, level), "pooled_hypervolume": hypervolume(pts),
+                     "n_points": len(pts), "n_nondominated": int(non_dominated(pts).sum()),
+                     "trained_agents": int(cost.loc[m, "trained_agents"]) if m in cost.index else 0,
+                     "wall_s": float(cost.loc[m, "wall_s"]) if m in cost.index else math.nan})
+    return pd.DataFrame(rows, columns=cols).sort_values("hypervolume", ascending=False, ignore_index=True)
 
 
 def ci95(values: Sequence[float], level: float = 0.95) -> float:

@@ -26,6 +26,11 @@ optional except ``methods``):
     "scenario.bs.power_dbm" = [20, 25, 30, 35, 40]
     [sweep.zip]                           # ... times these lists taken side by side (equal lengths)
     "lr" = [1e-3, 5e-4]                   # sweep keys: scenario.<field>, hp.<name>, lr, schedule, knowledge
+    [sweep.simplex]                       # das-dennis weights with this many partitions, zipped in:
+    "scenario.reward.zeta" = 4            # (p+1)(p+2)/2 weight vectors (15 for p = 4)
+
+    [reference]                           # NSGA reference methods (nsga2, nsga3): search sizes
+    pop_size = 24                         # pop_size, generations, train_episodes, beam_levels, loiter_sides
 
     [plot]
     kind = "lines"                        # bars | lines | curves | trajectory | pareto
@@ -59,8 +64,10 @@ PLOT_KINDS = ("bars", "lines", "curves", "trajectory", "pareto")
 SPECIAL_SWEEP = ("lr", "schedule", "knowledge")
 
 _TOP = {"name", "title", "description", "methods", "seeds", "metrics", "scenario", "hp", "run", "sweep",
-        "plot", "profiles"}
-_PROFILE = {"methods", "seeds", "metrics", "scenario", "hp", "run", "sweep", "plot"}
+        "plot", "reference", "profiles"}
+_PROFILE = {"methods", "seeds", "metrics", "scenario", "hp", "run", "sweep", "plot", "reference"}
+# [reference]: the NSGA reference front's search sizes (solvers.pareto.reference.ReferenceConfig)
+_REFERENCE = {"pop_size": 4, "generations": 1, "train_episodes": 1, "beam_levels": 2, "loiter_sides": 3}
 _RUN = {"episodes": (int, 1), "eval_episodes": (int, 1), "eval_every": (int, 0), "max_agents": (int, 0),
         "knowledge": (typing.Literal["full", "los"], None), "trajectory": (bool, None)}
 _RUN_DEFAULTS = {"episodes": 200, "eval_episodes": 3, "eval_every": 0, "max_agents": 0, "knowledge": "full",
@@ -110,6 +117,7 @@ class Spec:
     grid: dict[str, list]  # sweep key -> values (Cartesian product)
     zip: dict[str, list]  # sweep key -> values (side by side)
     plot: dict[str, Any]
+    reference: dict[str, int] = field(default_factory=dict)  # ReferenceConfig overrides (nsga2, nsga3)
 
     @property
     def sweep_keys(self) -> list[str]:
@@ -295,8 +303,26 @@ def _sweep_value(k: str, v: Any, key: str) -> Any:
     raise ConfigError(key, v, "a sweep key scenario.<field>, hp.<name>, lr, schedule or knowledge")
 
 
+_SIMPLEX_KEYS = ("scenario.reward.zeta",)
+
+
+def _simplex(t: Any, key: str) -> dict[str, list]:
+    """[sweep.simplex]: key = n_partitions -> the das-dennis weights (pymoo), as a zipped list."""
+    from solvers.pareto import weights
+
+    _table(t, key)
+    out = {}
+    for k, p in _flat(t, key + ".").items():
+        if k not in _SIMPLEX_KEYS:
+            raise ConfigError(f"{key}.{k}", p, f"one of {list(_SIMPLEX_KEYS)}")
+        if isinstance(p, bool) or not isinstance(p, int) or not 1 <= p <= 50:
+            raise ConfigError(f"{key}.{k}", p, "an integer number of partitions in [1, 50]")
+        out[k] = [[round(float(x), 12) for x in w] for w in weights(p, 3)]
+    return out
+
+
 def _sweep(d: Any, key: str) -> tuple[dict[str, list], dict[str, list]]:
-    _check_table(d, key + ".", {"grid", "zip"})
+    _check_table(d, key + ".", {"grid", "zip", "simplex"})
     out: list[dict[str, list]] = []
     for part in ("grid", "zip"):
         t = d.get(part, {})
@@ -328,12 +354,27 @@ def _sweep(d: Any, key: str) -> tuple[dict[str, list], dict[str, list]]:
             res[k] = vals
         out.append(res)
     grid, zipped = out
+    for k, v in _simplex(d.get("simplex", {}), key + ".simplex").items():
+        if k in zipped or k in grid:
+            raise ConfigError(f"{key}.simplex.{k}", None, "a key that is not also in sweep.grid or sweep.zip")
+        zipped[k] = v
     if zipped and len({len(v) for v in zipped.values()}) != 1:
         raise ConfigError(f"{key}.zip", {k: len(v) for k, v in zipped.items()}, "lists of one length")
     both = set(grid) & set(zipped)
     if both:
         raise ConfigError(f"{key}.zip.{sorted(both)[0]}", None, "a key that is not also in sweep.grid")
     return grid, zipped
+
+
+def _reference(d: Any, key: str) -> dict[str, int]:
+    _table(d, key)
+    _check_table(d, key + ".", set(_REFERENCE))
+    out = {}
+    for k, v in d.items():
+        out[k] = coerce(f"{key}.{k}", v, int)
+        if out[k] < _REFERENCE[k]:
+            raise ConfigError(f"{key}.{k}", v, f"an integer >= {_REFERENCE[k]}")
+    return out
 
 
 def _plot(d: Any, key: str) -> dict[str, Any]:
@@ -352,7 +393,7 @@ def _plot(d: Any, key: str) -> dict[str, Any]:
 
 def _check_parts(d: Mapping, prefix: str) -> None:
     checks = {"methods": _methods, "seeds": _seeds, "metrics": _metrics, "scenario": _scenario, "hp": _hp,
-              "run": _run, "sweep": _sweep, "plot": _plot, "title": lambda v, k: coerce(k, v, str),
+              "run": _run, "sweep": _sweep, "plot": _plot, "reference": _reference, "title": lambda v, k: coerce(k, v, str),
               "description": lambda v, k: coerce(k, v, str)}
     for k, fn in checks.items():
         if k in d:
@@ -384,8 +425,10 @@ def _resolve(study: Study, profile: str) -> Spec:
     if zipped and len({len(v) for v in zipped.values()}) != 1:
         raise ConfigError(pfx + "sweep.zip", {k: len(v) for k, v in zipped.items()}, "lists of one length after merging")
     plot = {**_plot(base.get("plot", {}), "plot"), **_plot(prof.get("plot", {}), pfx + "plot")}
+    reference = {**_reference(base.get("reference", {}), "reference"),
+                 **_reference(prof.get("reference", {}), pfx + "reference")}
     spec = Spec(study.name, str(study.path), profile, coerce("title", base.get("title", study.name), str),
-                methods, seeds, metrics, scenario, hp, run, grid, zipped, plot)
+                methods, seeds, metrics, scenario, hp, run, grid, zipped, plot, reference)
     _check_plot(spec, pfx)
     _check_points(spec, pfx)
     return spec

@@ -78,7 +78,9 @@ def _result(run: Run, data: dict[str, Any], k: int, job_key: str) -> dict[str, A
             "curve": [{m: v for m, v in r.items() if m not in strip} for r in data["episodes"] if r["agent"] == k],
             "eval_curve": [{m: v for m, v in r.items() if m not in strip} for r in data.get("eval_curve", [])
                            if r["agent"] == k],
-            "trajectory": traj[k] if traj else None, "job": job_key, "agent": k}
+            "trajectory": traj[k] if traj else None, "job": job_key, "agent": k,
+            "front": data["fronts"][k] if data.get("fronts") else None,
+            "job_wall_s": data.get("wall_s"), "job_runs": len(data["runs"])}
 
 
 def _materialize(cache: Cache, by_key: dict[str, Run], data: dict[str, Any], job_key: str) -> int:

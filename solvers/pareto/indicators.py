@@ -177,6 +177,21 @@ def expected_utility(F, weight_set, norm: Normalisation = DEFAULT_NORM) -> float
     return float(U.max(axis=0).mean())
 
 
+def best_for_weight(F, zeta, norm: Normalisation = DEFAULT_NORM) -> int:
+    """Index of the row of ``F`` (natural orientation) that a decision maker with importance weights
+    ``zeta`` picks: the maximiser of the linear utility ``zeta . (1 - norm(f))`` (the utility of
+    `expected_utility`).  Rows with a NaN are never picked; ValueError when every row has one."""
+    Z = norm(F)
+    ok = np.isfinite(Z).all(axis=1)
+    if not ok.any():
+        raise ValueError("no finite row to pick from")
+    w = np.asarray(zeta, float)
+    if w.shape != (Z.shape[1],):
+        raise ValueError(f"zeta has {w.size} components, points {Z.shape[1]}")
+    u = np.where(ok, (1.0 - np.where(ok[:, None], Z, 0.0)) @ w, -np.inf)
+    return int(np.argmax(u))
+
+
 def front_table(df: pd.DataFrame, by: str = "method", norm: Normalisation = DEFAULT_NORM,
                 ref: Sequence[float] | None = None, n_partitions: int = 4) -> pd.DataFrame:
     """Per group of ``by`` (default: method) of a run-level DataFrame with columns rate, gain_db,
