@@ -94,7 +94,7 @@ def test_eq39_equals_eq37_with_eq38_when_nothing_is_clipped():
 
 def test_presets_are_the_papers_methods():
     assert set(PRESETS) == {"ddpg", "sac", "gdm-ddpg", "gdm-ddpg+np", "gdmddpg", "comm-only", "sens-only", "random",
-                            "hybrid-sac", "hybrid-gdmddpg"}
+                            "hybrid-sac", "hybrid-gdmddpg", "gdmddpg-cond"}
     assert preset("ddpg")["hp"] == {"algo": "gdmddpg", "actor": "mlp", "exploration_noise": True, "replay": "uniform"}
     assert preset("gdmddpg")["hp"]["replay"] == "rper" and preset("gdm-ddpg")["hp"]["exploration_noise"] is False
     assert preset("comm-only")["scenario"] == {"reward.zeta": [1.0, 0.0, 0.0]}

@@ -48,6 +48,9 @@ class HParams:
     updates_per_step: int = 1  # one update per slot, as the paper
     sac_init_alpha: float = 1.0  # (choice) SAC's initial temperature, learned towards target entropy -A
     alpha_lr: float = 5e-4
+    # (choice) weight-conditioned training (TrainSpec.conditioning = "zeta"): each episode's zeta is drawn from
+    # Dirichlet(zeta_alpha, zeta_alpha, zeta_alpha); 1 is uniform on the simplex, < 1 favours its corners.
+    zeta_alpha: float = 1.0
 
     def with_overrides(self, d: Mapping[str, Any], prefix: str = "hp") -> "HParams":
         hints = typing.get_type_hints(HParams)
@@ -62,7 +65,7 @@ class HParams:
 
     def validate(self, prefix: str = "hp") -> None:
         pos = ["actor_lr", "critic_lr", "alpha_lr", "batch_size", "buffer_size", "hidden", "diffusion_steps",
-               "f_min", "updates_per_step", "sac_init_alpha"]
+               "f_min", "updates_per_step", "sac_init_alpha", "zeta_alpha"]
         for name in pos:
             v = getattr(self, name)
             if not (v > 0 and v == v and v != float("inf")):

@@ -12,6 +12,10 @@
 | random         | none: uniform random actions                                               |
 | hybrid-sac     | SAC flies (speed, yaw) only; the per-slot solver sets W, theta (LoS knowledge) |
 | hybrid-gdmddpg | GDMDDPG likewise (beyond the paper, issue 4)                                    |
+| gdmddpg-cond   | GDMDDPG  | diffusion | on                 | rper    | drawn, an input (*) |
+
+(*) beyond the paper (issue 6): weight-conditioned, one training for every zeta; each episode draws
+zeta ~ Dirichlet(hp.zeta_alpha) and the networks see it (`solvers.drl.conditioned`).
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "hybrid-sac": {"hp": {"algo": "sac", "replay": "uniform"}, "spec": {"action_mode": "flight", "knowledge": "los"}},
     "hybrid-gdmddpg": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"},
                        "spec": {"action_mode": "flight", "knowledge": "los"}},
+    "gdmddpg-cond": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"},
+                     "spec": {"conditioning": "zeta"}},
 }
 
 

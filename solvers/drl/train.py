@@ -36,13 +36,16 @@ from .presets import preset
 from .replay import ReplayBuffer, ReplayConfig
 from .sac import SAC
 
-__all__ = ["TrainSpec", "train", "make_spec", "make_env", "load_agent", "rollout", "TrainingDiverged",
-           "CheckpointError"]
+__all__ = ["TrainSpec", "train", "make_spec", "make_env", "load_agent", "rollout", "evaluate", "evaluate_weights",
+           "TrainingDiverged", "CheckpointError", "CONDITIONING"]
 
 EPISODE_FIELDS = ["episode", "agent", "seed", "return", "rate", "gain_db", "energy", "penalties",
                   "critic_loss", "actor_loss"]
 EVAL_FIELDS = ["episode", "agent", "seed", "return", "rate", "gain_db", "energy", "penalties", "rate_bound",
                "gain_bound_db"]
+
+
+CONDITIONING = ("none", "zeta")
 
 
 class TrainingDiverged(RuntimeError):
@@ -73,6 +76,17 @@ class TrainSpec:
     # agent only flies (speed, yaw) and the per-slot solver sets W and theta with `knowledge` of the channel.
     action_mode: str = "full"
     knowledge: str = "los"
+    # "none": the paper (one agent per weight). "zeta": weight-conditioned (solvers.drl.conditioned, beyond the
+    # paper): each training episode draws zeta ~ Dirichlet(hp.zeta_alpha); the networks see zeta, so one agent
+    # answers for every weight (`evaluate_weights`).
+    conditioning: str = "none"
+
+    def __post_init__(self):
+        if self.conditioning not in CONDITIONING:
+            raise ValueError(f"conditioning must be one of {CONDITIONING}, got {self.conditioning!r}")
+        if self.conditioning != "none" and self.action_mode != "full":
+            raise ValueError(f"conditioning={self.conditioning!r} needs action_mode='full' (the flight-only "
+                             "hybrid's per-slot solver uses the scenario's fixed zeta)")
 
     @property
     def K(self) -> int:
@@ -88,6 +102,9 @@ class TrainSpec:
         """Hash of everything that determines the numbers (the device is left out)."""
         d = self.to_dict()
         d.pop("device")
+        if self.conditioning == "none":  # fields added with conditioning: unconditioned keys stay as they were
+            d.pop("conditioning")
+            d["hp"].pop("zeta_alpha")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -108,14 +125,23 @@ def make_spec(method: str, episodes: int, seeds: Sequence[int], scenario: Scenar
     return TrainSpec(method, hp, tuple(scenarios), tuple(int(s) for s in seeds), int(episodes), **kw)
 
 
-def make_env(spec: TrainSpec, scenarios: Sequence[Scenario] | None = None):
-    """The batched environment the agents of `spec` act in (one copy per agent)."""
+def make_env(spec: TrainSpec, scenarios: Sequence[Scenario] | None = None, mode: str = "fixed"):
+    """The batched environment the agents of `spec` act in (one copy per agent).
+
+    With ``spec.conditioning == "zeta"`` it is wrapped in `ZetaConditionedVecEnv`: ``mode="draw"`` (what
+    `train` uses) draws a weight per copy and episode, ``mode="fixed"`` (evaluation, rollouts) uses each
+    scenario's reward.zeta. Without conditioning ``mode`` changes nothing."""
     scs = list(scenarios or spec.scenarios)
     if spec.action_mode == "flight":
         from solvers.convex.hybrid import FlightOnlyVecEnv
 
         return FlightOnlyVecEnv(scs, knowledge=spec.knowledge)
-    return BatchedIRSISACEnv(scs)
+    env = BatchedIRSISACEnv(scs)
+    if spec.conditioning == "zeta":
+        from .conditioned import ZetaConditionedVecEnv
+
+        return ZetaConditionedVecEnv(env, mode=mode, alpha=spec.hp.zeta_alpha)
+    return env
 
 
 def _make_agent(spec: TrainSpec, obs_dim: int, act_dim: int):
@@ -169,7 +195,7 @@ def evaluate(agent, spec: TrainSpec, episodes: int, gens=None) -> list[dict]:
     gain_bound_db (the sensing optimum beta_br L^2 M P_max), each averaged over the slots."""
     from solvers.convex.bounds import episode_bounds
 
-    env = make_env(spec)
+    env = make_env(spec, mode="fixed")
     T = spec.scenarios[0].horizon.slots
     rows = []
     rng = np.random.default_rng(0)
@@ -194,6 +220,38 @@ def evaluate(agent, spec: TrainSpec, episodes: int, gens=None) -> list[dict]:
     return rows
 
 
+def _eval_gens(spec: TrainSpec, done: int) -> list[torch.Generator]:
+    """The actors' noise streams of the evaluation after `done` training episodes."""
+    return make_generators([s + 49979687 + done for s in spec.seeds], spec.device)
+
+
+def evaluate_weights(agent, spec: TrainSpec, zetas: Sequence[Sequence[float]], episodes: int,
+                     gens=None) -> list[dict]:
+    """Every agent of `spec` at every weight in `zetas`: one row per (weight, agent), weights in the
+    order given, with the mean over `episodes` evaluation episodes (environment seeds 1_000_003 +
+    1000 seed_k + e, as `evaluate`) of return (under that zeta), rate, gain_db, energy, penalties,
+    rate_bound and gain_bound_db, plus "zeta" (a tuple), "agent" and "seed".
+
+    Weight j is one batched evaluation of the K agents on their scenarios with reward.zeta = zetas[j]
+    (for a conditioned agent, the weight it is shown). Every weight starts from the same actor noise:
+    the states of `gens`, by default the streams of the final evaluation of `train` (so a weight equal
+    to the training scenarios' zeta reproduces the last eval.csv rows)."""
+    if gens is None:
+        gens = _eval_gens(spec, spec.episodes)
+    start = [g.get_state() for g in gens]
+    out = []
+    for z in zetas:
+        z = tuple(float(v) for v in z)
+        if len(z) != 3:
+            raise ValueError(f"a weight has three entries (zeta1, zeta2, zeta3), got {z}")
+        for g, st in zip(gens, start):
+            g.set_state(st)
+        scs = tuple(s.with_overrides({"reward.zeta": list(z)}) for s in spec.scenarios)
+        rows = evaluate(agent, dataclasses.replace(spec, scenarios=scs), episodes, gens)
+        out += [{**r, "zeta": z} for r in _mean_rows(rows, spec.episodes, spec.K, spec.seeds)]
+    return [{k: v for k, v in r.items() if k != "episode"} for r in out]
+
+
 def _mean_rows(rows: list[dict], episode: int, K: int, seeds) -> list[dict]:
     out = []
     for k in range(K):
@@ -212,7 +270,7 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
     out.mkdir(parents=True, exist_ok=True)
     spec_path, ckpt_path = out / "spec.json", out / "checkpoint.pt"
     K, T = spec.K, spec.scenarios[0].horizon.slots
-    env = make_env(spec)
+    env = make_env(spec, mode="draw")
     obs_dim, act_dim = env.single_observation_space.shape[0], env.single_action_space.shape[0]
     agent = _make_agent(spec, obs_dim, act_dim)
     dt = resolve_dtype(spec.dtype)
@@ -224,7 +282,6 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
             beta2_start=hp.beta2_start, beta2_end=hp.beta2_end), device=spec.device, dtype=dt)
     sample_gens = make_generators([s + 15485863 for s in spec.seeds], spec.device)
     warm_gens = make_generators([s + 32452843 for s in spec.seeds], spec.device)
-    eval_gens_seeds = [s + 49979687 for s in spec.seeds]
     ep_rows: list[dict] = []
     eval_rows: list[dict] = []
     start, steps = 0, 0
@@ -307,7 +364,7 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
         ep_rows += rows
         done = ep + 1
         if (spec.eval_every and done % spec.eval_every == 0) or done == spec.episodes:
-            eg = make_generators([s + done for s in eval_gens_seeds], spec.device)
+            eg = _eval_gens(spec, done)
             eval_rows += _mean_rows(evaluate(agent, spec, spec.eval_episodes, eg), done, K, spec.seeds)
         bar.set_postfix(ret=f"{np.mean(acc.ret):.1f}")
         bar.update(1)
@@ -336,7 +393,8 @@ def load_agent(out: str | Path, device: str | None = None):
                      schedules=tuple(d["schedules"]) if d.get("schedules") else None,
                      eval_every=d["eval_every"], eval_episodes=d["eval_episodes"],
                      checkpoint_every=d["checkpoint_every"], device=device or d["device"], dtype=d["dtype"],
-                     action_mode=d.get("action_mode", "full"), knowledge=d.get("knowledge", "los"))
+                     action_mode=d.get("action_mode", "full"), knowledge=d.get("knowledge", "los"),
+                     conditioning=d.get("conditioning", "none"))
     env = make_env(spec)
     agent = _make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0])
     if agent is not None:
@@ -348,7 +406,7 @@ def rollout(agent, spec: TrainSpec, seeds: Sequence[int] | None = None, scenario
             explore: bool = False) -> dict[str, np.ndarray]:
     """One episode per agent; per-slot arrays (T, K, ...) of positions, rate, gain_db, energy, reward."""
     scs = list(scenarios or spec.scenarios)
-    env = make_env(spec, scs)
+    env = make_env(spec, scs, mode="fixed")
     obs, info0 = env.reset(seed=list(seeds or [1_000_003 + 1000 * s for s in spec.seeds]))
     keys = ("position", "rate", "gain", "gain_db", "energy", "violation")
     out = {k: [] for k in keys}
