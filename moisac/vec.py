@@ -21,7 +21,20 @@ from .env import action_space, observation_space, reward_space
 from .mdp import BatchMDP
 from .scenario import Scenario
 
-__all__ = ["BatchedIRSISACEnv", "BatchedIRSISACMOEnv"]
+__all__ = ["BatchedIRSISACEnv", "BatchedIRSISACMOEnv", "copy_seeds"]
+
+
+def copy_seeds(seed: int | Sequence[int | None] | None, num_envs: int) -> list[int | None]:
+    """One seed per copy: None for all, an int ``seed`` as ``seed + k`` (Gymnasium's convention), or the
+    list as given (its length checked)."""
+    if seed is None:
+        return [None] * num_envs
+    if isinstance(seed, (int, np.integer)):
+        return [int(seed) + k for k in range(num_envs)]
+    seeds = list(seed)
+    if len(seeds) != num_envs:
+        raise ValueError(f"need {num_envs} seeds, got {len(seeds)}")
+    return seeds
 
 
 class BatchedIRSISACEnv(VectorEnv):
@@ -62,14 +75,7 @@ class BatchedIRSISACEnv(VectorEnv):
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
         """Reset all copies. ``seed`` is an int (copy k gets seed + k, Gymnasium's convention) or one
         seed per copy; copies without a seed keep their generator (or get a fresh random one)."""
-        if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + k for k in range(self.num_envs)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"need {self.num_envs} seeds, got {len(seeds)}")
+        seeds = copy_seeds(seed, self.num_envs)
         if self._rngs is None:
             self._rngs = [seeding.np_random(s)[0] for s in seeds]
         else:

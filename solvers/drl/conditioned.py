@@ -46,7 +46,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from moisac.vec import BatchedIRSISACEnv
+from moisac.vec import BatchedIRSISACEnv, copy_seeds
 
 __all__ = ["ZetaConditionedVecEnv", "MODES", "ZETA_STREAM"]
 
@@ -124,12 +124,7 @@ class ZetaConditionedVecEnv(VectorEnv):
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
         """As `BatchedIRSISACEnv.reset`; seeded copies also reseed their zeta generator, then every copy
         gets its episode's weight."""
-        if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + k for k in range(self.num_envs)]
-        else:
-            seeds = list(seed)
+        seeds = copy_seeds(seed, self.num_envs)
         obs, info = self.env.reset(seed=seeds, options=options)
         if self._zeta_rngs is None:
             self._zeta_rngs = [_zeta_rng(s) for s in seeds]
