@@ -129,6 +129,11 @@ def _run_baseline(args: argparse.Namespace) -> int:
             "knowledge": args.knowledge, "scenario": sc.to_dict()}
     atomic_write(out / "spec.json", lambda f: f.write(json.dumps(spec, indent=1).encode()))
     _write_csv(out / "eval.csv", EVAL_FIELDS, res["eval"])
+    if res.get("fronts"):  # a reference method (NSGA): every seed's front, the eval rows are its picks
+        rows = [{"seed": s, "rate": f[0], "gain_db": f[1], "energy": f[2]}
+                for s, F in zip(seeds, res["fronts"]) for f in F]
+        _write_csv(out / "front.csv", ["seed", "rate", "gain_db", "energy"], rows)
+        print(f"{args.algo}: {len(rows)} front points -> {out / 'front.csv'}")
     _print_eval(args.algo, f"{args.eval_episodes} evaluation episode(s) ({args.knowledge} channel knowledge)",
                 len(seeds), str(out), res["eval"])
     return 0

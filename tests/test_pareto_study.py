@@ -158,3 +158,18 @@ def test_second_run_computes_nothing(done_study, capsys):
     f, cache, _ = done_study
     assert main(["study", "run", str(f), "--cache", str(cache)]) == 0
     assert "24 cached, 0 recovered, 0 computed" in capsys.readouterr().out
+
+
+def test_train_cli_runs_the_reference_and_writes_its_front(tmp_path, capsys):
+    out = tmp_path / "nsga"
+    assert main(["train", "--algo", "nsga2", "--set", "horizon.slots=2", "--eval-episodes", "1", "--out", str(out),
+                 "--quiet"]) == 0
+    import pandas as pd
+
+    front = pd.read_csv(out / "front.csv")
+    assert len(front) >= 1 and list(front.columns) == ["seed", "rate", "gain_db", "energy"]
+    ev = pd.read_csv(out / "eval.csv")
+    # the eval row is the front point picked for the scenario's zeta
+    F = front[["rate", "gain_db", "energy"]].to_numpy(float)
+    np.testing.assert_allclose(ev[["rate", "gain_db", "energy"]].to_numpy(float)[0],
+                               F[best_for_weight(F, (1.0, 1.0, 1.0))], rtol=1e-12)
