@@ -85,9 +85,11 @@ class Job:
     device: str = "cpu"
 
 
+_KEYS = ("return", "rate", "gain_db", "energy", "penalties", "rate_bound", "gain_bound_db")  # an eval row's metrics
+
+
 def _mean_eval(method_rows: list[dict], episode: int, k: int, seed: int) -> dict:
-    keys = ("return", "rate", "gain_db", "energy", "penalties", "rate_bound", "gain_bound_db")
-    return {"episode": episode, "agent": k, "seed": seed, **{m: float(np.mean([r[m] for r in method_rows])) for m in keys}}
+    return {"episode": episode, "agent": k, "seed": seed, **{m: float(np.mean([r[m] for r in method_rows])) for m in _KEYS}}
 
 
 def conditioned(method: str) -> bool:
@@ -136,16 +138,14 @@ def run(job: Job, out: str | Path, progress: bool = True) -> dict[str, Any]:
 
 
 def _run_conditioned(job: Job, out: str | Path, progress: bool) -> dict[str, Any]:
-    from .drl.train import evaluate_weights, make_spec, train
+    from .drl.train import evaluate_weights, load_agent, make_spec, train
 
     units, of = _units(job)
     spec = make_spec(job.method, max(job.episodes, 1), [s for _, s in units], scenarios=[u for u, _ in units],
                      hp_overrides=job.hp, eval_every=job.eval_every, eval_episodes=job.eval_episodes,
                      lrs=None, schedules=None, device=job.device)
     res = train(spec, out, progress=progress)
-    from .drl.train import load_agent
-
-    _, agent = load_agent(out, device=job.device)
+    _, agent = load_agent(out, device=job.device)  # the trained agents, from the run's checkpoint
     zetas = sorted({tuple(float(z) for z in sc.reward.zeta) for sc in job.scenarios})
     rows = evaluate_weights(agent, spec, zetas, job.eval_episodes)
     by = {(r["agent"], tuple(float(z) for z in r["zeta"])): r for r in rows}
@@ -179,9 +179,6 @@ def _run_reference(job: Job, progress: bool) -> dict[str, Any]:
                           "rate_bound": float("nan"), "gain_bound_db": float("nan")})
         out_fronts.append(F.tolist())
     return {"episodes": [], "eval": eval_rows, "fronts": out_fronts}
-
-
-_KEYS = ("return", "rate", "gain_db", "energy", "penalties", "rate_bound", "gain_bound_db")
 
 
 def _episode(job: Job, sc: Scenario, env_seed: int) -> dict:
