@@ -35,7 +35,7 @@ import numpy as np
 
 from moisac.scenario import Scenario
 
-__all__ = ["METHODS", "REFERENCE", "family", "conditioned", "Job", "run", "eval_seed"]
+__all__ = ["METHODS", "REFERENCE", "family", "conditioned", "units", "Job", "run", "eval_seed"]
 
 
 def _drl_methods() -> tuple[str, ...]:
@@ -104,16 +104,17 @@ def conditioned(method: str) -> bool:
 _NEUTRAL_ZETA = (1 / 3, 1 / 3, 1 / 3)  # the zeta of a training unit's scenario (its eval_every curve)
 
 
-def _units(job: Job) -> tuple[list[tuple[Scenario, int]], list[int]]:
-    """The distinct (scenario with zeta neutralised, seed) of a job, and the unit of each run."""
-    units: list[tuple[Scenario, int]] = []
+def units(job: Job) -> tuple[list[tuple[Scenario, int]], list[int]]:
+    """The training units of a job whose method answers for every weight (`conditioned`, the reference
+    family): its distinct (scenario with zeta neutralised, seed), and the unit of each run."""
+    found: list[tuple[Scenario, int]] = []
     of: list[int] = []
     for sc, s in zip(job.scenarios, job.seeds):
         u = (sc.with_overrides({"reward.zeta": list(_NEUTRAL_ZETA)}), int(s))
-        if u not in units:
-            units.append(u)
-        of.append(units.index(u))
-    return units, of
+        if u not in found:
+            found.append(u)
+        of.append(found.index(u))
+    return found, of
 
 
 def run(job: Job, out: str | Path, progress: bool = True) -> dict[str, Any]:
@@ -140,8 +141,8 @@ def run(job: Job, out: str | Path, progress: bool = True) -> dict[str, Any]:
 def _run_conditioned(job: Job, out: str | Path, progress: bool) -> dict[str, Any]:
     from .drl.train import evaluate_weights, load_agent, make_spec, train
 
-    units, of = _units(job)
-    spec = make_spec(job.method, max(job.episodes, 1), [s for _, s in units], scenarios=[u for u, _ in units],
+    us, of = units(job)
+    spec = make_spec(job.method, max(job.episodes, 1), [s for _, s in us], scenarios=[u for u, _ in us],
                      hp_overrides=job.hp, eval_every=job.eval_every, eval_episodes=job.eval_episodes,
                      lrs=None, schedules=None, device=job.device)
     res = train(spec, out, progress=progress)
@@ -163,10 +164,10 @@ def _run_reference(job: Job, progress: bool) -> dict[str, Any]:
     from .pareto.indicators import best_for_weight
     from .pareto.reference import ReferenceConfig, reference_front
 
-    units, of = _units(job)
+    us, of = units(job)
     cfg = ReferenceConfig(**{**job.hp, "algorithm": job.method, "knowledge": job.knowledge})
     fronts = []
-    for sc, s in units:
+    for sc, s in us:
         res = reference_front(sc, s, [eval_seed(s, e) for e in range(job.eval_episodes)], cfg, progress=progress)
         fronts.append(np.asarray(res["F"], float))
     eval_rows, out_fronts = [], []

@@ -121,9 +121,16 @@ def _cmd_run(args) -> int:
         p, plans = _describe(spec, args.cache, args.workers)
         print(f"{spec.name} [{spec.profile}]: {len(p.runs)} runs ({len(p.unique)} distinct), {len(p.done)} done, "
               f"{len(p.pending)} to compute in {len(plans)} batched job(s); cache {p.cache.root}")
+        from solvers import api
+
         for jp in plans:
+            extra = ""
+            if api.conditioned(jp.method) or jp.family == "reference":  # one agent / search serves every weight
+                units = len(api.units(jp.job())[0])
+                extra = f"  ({units} {'trained agent' if jp.family == 'drl' else 'search'}{'s' * (units > 1)} "\
+                        "for every weight)"
             print(f"  job {jp.key}  {jp.method:<16} K={len(jp.runs):<3} episodes={jp.runs[0].episodes:<5} "
-                  f"T={jp.runs[0].scenario.horizon.slots}")
+                  f"T={jp.runs[0].scenario.horizon.slots}{extra}")
             for r in jp.runs:
                 pt = ", ".join(f"{k}={v}" for k, v in r.point)
                 print(f"      run {r.key}  seed={r.seed}" + (f"  {pt}" if pt else ""))
