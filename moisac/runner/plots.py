@@ -287,7 +287,7 @@ def _pareto(spec: Spec, df: pd.DataFrame, cache, stale: bool):
     fronts pooled over seeds. Filled markers are non-dominated within the method, hollow ones
     dominated; the legend gives each method's hypervolume (mean and 95% CI over seeds, shared
     normalisation and reference point of `solvers.pareto`)."""
-    from solvers.pareto import non_dominated
+    from solvers.pareto import OBJECTIVES as OBJ, non_dominated
 
     from .results import fronts, pareto_table
 
@@ -302,12 +302,12 @@ def _pareto(spec: Spec, df: pd.DataFrame, cache, stale: bool):
     for j, meth in enumerate(dict.fromkeys(pts["method"])):
         g = pts[pts["method"] == meth]
         if (g["source"] == "front").all():
-            F = g[list(OBJECTIVES3)].to_numpy(float)
+            F = g[list(OBJ)].to_numpy(float)
             ci = np.zeros_like(F)
         else:
-            s = summarize(g.drop(columns=["source"]), by=["method", *keys], metrics=list(OBJECTIVES3))
-            F = s[list(OBJECTIVES3)].to_numpy(float)
-            ci = np.nan_to_num(s[[f"{m}_ci" for m in OBJECTIVES3]].to_numpy(float))
+            s = summarize(g.drop(columns=["source"]), by=["method", *keys], metrics=list(OBJ))
+            F = s[list(OBJ)].to_numpy(float)
+            ci = np.nan_to_num(s[[f"{m}_ci" for m in OBJ]].to_numpy(float))
         nd = non_dominated(F)
         c, fam = _color(meth, j), g["family"].iloc[0]
         hv = table.loc[meth, "hypervolume"] if meth in table.index else math.nan
@@ -315,7 +315,7 @@ def _pareto(spec: Spec, df: pd.DataFrame, cache, stale: bool):
         label = f"{LABELS.get(meth, meth)} (HV {hv:.3f}" + (f" $\\pm$ {hci:.3f})" if hci == hci else ")")
         mk = "s" if fam == "reference" else ("^" if fam == "convex" else "o")
         for ax, (a, b) in zip(axes[:3], pairs):
-            ia, ib = OBJECTIVES3.index(a), OBJECTIVES3.index(b)
+            ia, ib = OBJ.index(a), OBJ.index(b)
             if fam != "reference":
                 ax.errorbar(F[:, ia], F[:, ib], xerr=ci[:, ia], yerr=ci[:, ib], linestyle="none", color=c,
                             elinewidth=0.4, capsize=1.0, alpha=0.6)
@@ -334,8 +334,6 @@ def _pareto(spec: Spec, df: pd.DataFrame, cache, stale: bool):
     _legend(fig, axes[:3], ncol=3)
     return fig
 
-
-OBJECTIVES3 = ("rate", "gain_db", "energy")
 
 
 def plot_study(spec: Spec, cache: str | Path | None = None, out_dir: str | Path = "paper_figs",

@@ -103,6 +103,8 @@ def fronts(study: str | Path | Spec, profile: str = "quick", cache: str | Path |
     (source "run", its sweep values filled in). A reference method (NSGA) gives its whole front per
     seed (source "front", the sweep columns NaN): every run of one seed carries the same front, which
     is listed once."""
+    from solvers.pareto import OBJECTIVES
+
     spec = resolve_spec(study, profile)
     out, seen = [], set()
     for r, base, res in _rows(spec, cache, stale):
@@ -117,7 +119,7 @@ def fronts(study: str | Path | Spec, profile: str = "quick", cache: str | Path |
             out += [{**row0, "rate": f[0], "gain_db": f[1], "energy": f[2]} for f in res["front"]]
         else:
             ev = res["eval"]
-            out.append({**base, "source": "run", **{m: float(ev[m]) for m in ("rate", "gain_db", "energy")}})
+            out.append({**base, "source": "run", **{m: float(ev[m]) for m in OBJECTIVES}})
     return pd.DataFrame(out, columns=["method", "family", *spec.sweep_keys, "seed", "key", "stale", "source", "rate",
                                       "gain_db", "energy"])
 
@@ -156,7 +158,7 @@ def pareto_table(study: str | Path | Spec, profile: str = "quick", cache: str | 
     reference method: its front), as the mean and CI half-width over seeds; the hypervolume of the
     method's pooled points over all seeds; the points and how many are non-dominated; and the cost
     (`costs`). Sorted by mean hypervolume, best first."""
-    from solvers.pareto import expected_utility, hypervolume, non_dominated, weights
+    from solvers.pareto import OBJECTIVES, expected_utility, hypervolume, non_dominated, weights
 
     df = fronts(study, profile, cache, stale)
     cols = ["method", "n_seeds", "hypervolume", "hypervolume_ci", "expected_utility", "expected_utility_ci",
@@ -167,10 +169,10 @@ def pareto_table(study: str | Path | Spec, profile: str = "quick", cache: str | 
     cost = costs(study, profile, cache, stale).set_index("method")
     rows = []
     for m, g in df.groupby("method", sort=False):
-        by_seed = [gs[["rate", "gain_db", "energy"]].to_numpy(float) for _, gs in g.groupby("seed")]
+        by_seed = [gs[list(OBJECTIVES)].to_numpy(float) for _, gs in g.groupby("seed")]
         hv = [hypervolume(F) for F in by_seed]
         eu = [expected_utility(F, W) for F in by_seed]
-        pts = g[["rate", "gain_db", "energy"]].to_numpy(float)
+        pts = g[list(OBJECTIVES)].to_numpy(float)
         rows.append({"method": m, "n_seeds": len(by_seed), "hypervolume": float(np.mean(hv)),
                      "hypervolume_ci": ci95(hv, level), "expected_utility": float(np.mean(eu)),
                      "expected_utility_ci": ci95(eu, level), "pooled_hypervolume": hypervolume(pts),
