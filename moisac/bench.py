@@ -4,6 +4,8 @@ Subcommands (each one a function registered in `_COMMANDS`): ``physics`` (below)
 agent-update, fraction of the fp32 matmul peak, cost of K agents; `solvers.drl.bench`), ``convex``
 (ms per slot of each per-slot solver, cached vs fresh problems; `solvers.convex.bench`),
 ``paper-cost`` (one paper-profile training run, extrapolated from measured episodes),
+``learn`` (do the DRL agents learn the task: rate, G, energy, penalties, saturation and return
+against random and ao-hover with LoS knowledge; `solvers.drl.learn_bench`),
 ``pendulum`` (the DRL agents on Gymnasium's Pendulum-v1, a sanity check; `solvers.drl.sanity`) and
 ``sac-vs-sb3`` (this project's SAC against Stable-Baselines3's on the same budget; `solvers.drl.sb3_compare`).
 
@@ -180,12 +182,34 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=12_000)
     p.add_argument("--methods", nargs="+", default=["ddpg", "sac", "gdm-ddpg+np"])
     p.set_defaults(func=lambda a: _call("solvers.drl.sanity", "run", tuple(a.methods), a.steps))
+    lr = sub.add_parser("learn", help="do the DRL agents learn? rate, G, energy, penalties, saturation, return "
+                                      "against random and ao-hover (LoS), side by side")
+    lr.add_argument("--methods", default="ddpg,sac,gdmddpg", help="comma-separated DRL methods (default ddpg,sac,gdmddpg)")
+    lr.add_argument("--seeds", type=int, default=2, help="agents (seeds 0..N-1) per method (default 2)")
+    lr.add_argument("--slots", type=int, default=None,
+                    help="training slots per agent (default: the converge profile's 200000)")
+    lr.add_argument("--horizon", type=int, default=100, help="slots per episode T (default 100)")
+    lr.add_argument("--eval-episodes", type=int, default=5, help="evaluation episodes per seed (default 5)")
+    lr.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE", help="hyperparameter override (repeatable)")
+    lr.add_argument("--out", default=None, help="keep the run directories here (default: a temporary folder)")
+    lr.set_defaults(func=_cmd_learn)
     s = sub.add_parser("sac-vs-sb3", help="this project's SAC against Stable-Baselines3's SAC, same budget")
     s.add_argument("--episodes", type=int, default=60, help="training episodes per seed (default 60)")
     s.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     s.add_argument("--slots", type=int, default=100, help="horizon T (default 100, the paper's)")
     s.set_defaults(func=lambda a: _call("solvers.drl.sb3_compare", "run", a.episodes, tuple(a.seeds),
                                         {"horizon.slots": a.slots}))
+
+
+def _cmd_learn(args: argparse.Namespace) -> int:
+    from solvers.drl.learn_bench import CONVERGE_SLOTS, run
+
+    from .cli import parse_overrides
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    run(methods, args.seeds, args.slots or CONVERGE_SLOTS, args.horizon, args.eval_episodes,
+        parse_overrides(args.hp), args.out)
+    return 0
 
 
 def _call(module: str, fn: str, *args) -> int:

@@ -1,4 +1,4 @@
-"""The `moisac` command line. Verbs: `demo`, `train`, `study run|status|plot|table`, `reproduce`.
+"""The `moisac` command line. Verbs: `demo`, `train`, `diagnose`, `study run|status|plot|table`, `reproduce`.
 
 Bad input (an unknown scenario field, an impossible value) is reported in one line naming the field,
 with exit status 2 and no traceback.
@@ -107,6 +107,42 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_diagnose(args: argparse.Namespace) -> int:
+    """Measure a trained DRL run on held-out greedy episodes: its critic's Q against the Monte-Carlo
+    returns, the size and signal-to-noise of dQ/da per action group (W, theta, speed, yaw), the
+    saturation of the actions and of the actor's pre-squash values, and what the episodes did
+    (solvers/drl/diagnose.py explains every number)."""
+    import json
+
+    from solvers.drl.diagnose import diagnose, format_report
+    from solvers.drl.train import CheckpointError, load_agent
+
+    from .atomic import atomic_write
+
+    if args.episodes < 1:
+        raise ConfigError("--episodes", args.episodes, "an integer >= 1")
+    try:
+        spec, agent = load_agent(args.run_dir, device=args.device)
+    except CheckpointError as e:
+        print(f"moisac: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:  # a checkpoint that does not fit its spec.json
+        msg = " ".join(str(e).split())
+        print(f"moisac: error: {args.run_dir}: checkpoint does not match its spec.json ({type(e).__name__}: "
+              f"{msg[:300]})", file=sys.stderr)
+        return 2
+    if agent is None:
+        print(f"moisac: error: {args.run_dir}: method {spec.method!r} has no networks: nothing to diagnose",
+              file=sys.stderr)
+        return 2
+    d = {"run_dir": str(args.run_dir), **diagnose(spec, agent, episodes=args.episodes)}
+    print(format_report(d))
+    if args.json:
+        atomic_write(args.json, json.dumps(d, indent=1, allow_nan=False).encode())
+        print(f"-> {args.json}")
+    return 0
+
+
 def _run_baseline(args: argparse.Namespace) -> int:
     """Methods that do not learn (the per-slot convex baselines, the sensing optimum): evaluation episodes."""
     import json
@@ -180,6 +216,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-resume", action="store_true", help="start afresh even if --out holds a checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train)
+
+    g = sub.add_parser("diagnose", help="a trained DRL run's critic, action gradients and saturation, measured",
+                       description=_cmd_diagnose.__doc__)
+    g.add_argument("run_dir", metavar="RUN_DIR", help="a run directory of `moisac train` (spec.json, checkpoint.pt)")
+    g.add_argument("--episodes", type=int, default=3, help="held-out greedy episodes per agent (default 3)")
+    g.add_argument("--json", metavar="FILE", help="also write every number as JSON to FILE")
+    g.add_argument("--device", default=None, help="torch device to load the run on (default: the run's own)")
+    g.set_defaults(func=_cmd_diagnose)
 
     from .runner.cli import add_parsers  # the study and reproduce verbs
 

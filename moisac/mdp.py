@@ -189,11 +189,12 @@ class BatchMDP:
 
         vec = np.stack([rate, gain_db, energy_n], axis=-1)
         reward = (self.weights * vec).sum(axis=-1) - self.penalty * violation
+        terms = np.concatenate([self.weights * vec, -(self.penalty * violation)[:, None]], axis=-1)
         self.t += 1
         terminated = np.full(self.K, self.t >= self.T)
         info = {
             "rate": rate, "gain": gain, "gain_db": gain_db, "energy": energy, "energy_norm": energy_n,
             "position": self.q_r.copy(), "speed": v, "yaw": yaw, "violation": violation,
-            "vector_reward": vec,
+            "vector_reward": vec, "reward_terms": terms,
         }
         return StepResult(self.observation(), reward, vec, terminated, info)

@@ -51,6 +51,24 @@ class HParams:
     # (choice) weight-conditioned training (TrainSpec.conditioning = "zeta"): each episode's zeta is drawn from
     # Dirichlet(zeta_alpha, zeta_alpha, zeta_alpha); 1 is uniform on the simplex, < 1 favours its corners.
     zeta_alpha: float = 1.0
+    # -- how the learners cope with this task (issue 10); the paper's form is the first value of each --
+    # (choice) the critic's structure: "mlp" is the paper's one network Q(s, a); "split" is
+    # Q = r^(s, a) + C(s, speed, yaw), exact because the beam never moves the UAV (nets.SplitCritic).
+    critic: Literal["mlp", "split"] = "split"
+    # (choice) what the critic sees of the action: "raw" entries (the paper) or "decoded" ones,
+    # W / ||W||_F and cos / sin of every phase and of the yaw (nets.ActionFeatures).
+    critic_input: Literal["raw", "decoded"] = "decoded"
+    critic_layer_norm: bool = False  # LayerNorm on the critic's hidden layers
+    # (choice) how a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
+    # actor, the final clip for the diffusion chain) or "structured" (the beam's direction, phases and
+    # yaw wrapped modulo their period, the speed boxed; nets.ActionHead). SAC keeps its tanh.
+    actor_out: Literal["box", "structured"] = "structured"
+    # Weight of a penalty action_l2 * mean(u^2) on the actor's pre-squash output u where a box bounds
+    # it (the MLP actor's pre-tanh values, the diffusion chain's excess beyond +-1); 0 is the paper.
+    action_l2: float = 0.0
+    # The diffusion actor's output nonlinearity on eps: "tanh" (the paper's Eq. 39) or "none"
+    # (GDMOPT and Diffusion-QL predict eps unsquashed; x_0 is still clipped).
+    eps_squash: Literal["tanh", "none"] = "tanh"
 
     def with_overrides(self, d: Mapping[str, Any], prefix: str = "hp") -> "HParams":
         hints = typing.get_type_hints(HParams)
@@ -74,7 +92,7 @@ class HParams:
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise ConfigError(f"{prefix}.{name}", v, "a number in (0, 1]")
-        for name in ("noise_sigma", "noise_clip", "learning_starts"):
+        for name in ("noise_sigma", "noise_clip", "learning_starts", "action_l2"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{prefix}.{name}", getattr(self, name), "a number >= 0")
 

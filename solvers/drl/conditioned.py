@@ -142,7 +142,9 @@ class ZetaConditionedVecEnv(VectorEnv):
             self._needs_reset = False
             return self._obs(obs), np.zeros(self.num_envs), term, trunc, {**info, "zeta": self.zeta.copy()}
         rew = self.reward(info)
-        info = {**info, "zeta": self.zeta.copy()}
+        w = np.multiply(self.zeta, self.eta)
+        terms = np.concatenate([w * info["vector_reward"], -(self.penalty * info["violation"])[:, None]], axis=-1)
+        info = {**info, "zeta": self.zeta.copy(), "reward_terms": terms}
         self._needs_reset = bool(np.all(term))
         return self._obs(obs), rew, term, trunc, info
 

@@ -104,7 +104,7 @@ class StackedSchedule:
 
 
 def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, noise: Tensor,
-                  clip_denoised: bool = False) -> Tensor:
+                  clip_denoised: bool = False, squash: bool = True, return_raw: bool = False) -> Tensor:
     """Run the reverse process. ``eps(x_g, g)`` is the denoiser with the state bound in.
 
     ``noise`` (G, ..., A) holds standard normals: noise[0] is x_G, noise[j] (j = 1..G-1) is z of the
@@ -113,11 +113,15 @@ def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, nois
     ``clip_denoised=False`` is MODEL.md's mean, Eq. 39. ``True`` computes the same mean the paper's
     way round, Eq. 38 then Eq. 37, but clips the estimate x^_0 to [-1, 1] in between (DDPM practice,
     as Diffusion-QL does): kappa = c0 clip(x^_0) + c1 x_g; without the clip both are one formula.
+    ``squash=False`` uses the denoiser's eps as it is, without Eq. 39's tanh. ``return_raw`` returns
+    (x_0 clipped, x_0 before the final clip).
     """
     G = schedule.G
     x = noise[0]
     for j, g in enumerate(range(G, 0, -1)):
-        e = torch.tanh(eps(x, g))
+        e = eps(x, g)
+        if squash:
+            e = torch.tanh(e)
         if clip_denoised:
             c_x0, c_xg, sqrt_abar, sqrt_1m_abar = schedule.posterior_coefficients(g)
             x0 = ((x - sqrt_1m_abar * e) / sqrt_abar).clamp(-1.0, 1.0)  # Eq. 38, clipped
@@ -127,4 +131,4 @@ def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, nois
             x = inv_sqrt_alpha * (x - c_eps * e)  # Eq. 39
         if g > 1:
             x = x + schedule.step_coefficients(g)[2] * noise[j + 1]
-    return x.clamp(-1.0, 1.0)
+    return (x.clamp(-1.0, 1.0), x) if return_raw else x.clamp(-1.0, 1.0)

@@ -4,11 +4,16 @@ Three switches (`HParams`): the actor is the conditional diffusion model (GDM, E
 the exploration noise perturbation (Eq. 42) is on or off; replay is uniform, PER, ERE or RPER (Eqs. 43-47).
 DDPG is (mlp, noise on, uniform), as the paper runs it; GDMDDPG is (diffusion, on, rper).
 
-Per update, for every agent at once (Eqs. 26-29, 47):
+Per update, for every agent at once (Eqs. 26-29, 47), with the paper's critic (hp.critic = "mlp"):
     y      = r + gamma (1 - done) Q'(s', mu'(s'))
     L_Q    = mean_b c_b (Q(s_b, a_b) - y_b)^2                (c_b = 1 unless PER/RPER)
-    L_mu   = -mean_b Q(s_b, mu(s_b))                          (through all G denoising steps)
+    L_mu   = -mean_b Q(s_b, mu(s_b)) + lambda mean_b |u_b|^2  (through all G denoising steps; u the
+                                                               pre-squash action, lambda = hp.action_l2)
     theta' <- tau theta + (1 - tau) theta'
+With the split critic (hp.critic = "split", nets.SplitCritic: Q = r^(s, a) + C(s, speed, yaw)), the
+reward r = r_beam + r_flight is learned in two parts:
+    y_C    = r_flight + gamma (1 - done) Q'(s', mu'(s'))
+    L_Q    = mean_b c_b [(r^(s_b, a_b) - r_beam_b)^2 + (C(s_b, a_b) - y_C_b)^2]
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from torch import Tensor
 
 from .common import HParams, make_generators, randn, soft_update
 from .diffusion import Schedule, StackedSchedule, reverse_chain
-from .nets import Critic, Denoiser, MLPActor
+from .nets import ActionHead, Denoiser, MLPActor, make_critic
 from .optim import BatchedAdam
 
 __all__ = ["GDMDDPG"]
@@ -31,7 +36,7 @@ class DiffusionActor(torch.nn.Module):
     """mu(s): the reverse chain of the conditional denoiser; all its noise is drawn per agent."""
 
     def __init__(self, K, obs_dim, act_dim, gens, hp: HParams, dtype, schedules: Sequence[str] | None = None,
-                 device="cpu"):
+                 device="cpu", layout=None):
         super().__init__()
         self.denoiser = Denoiser(K, obs_dim, act_dim, gens, hidden=hp.hidden, dtype=dtype)
         if schedules is None or len(set(schedules)) == 1:
@@ -40,11 +45,15 @@ class DiffusionActor(torch.nn.Module):
             self.schedule = StackedSchedule([Schedule.make(k, hp.diffusion_steps) for k in schedules], dtype, device)
         self.act_dim = act_dim
         self.clip_denoised = hp.clip_denoised
+        self.squash = hp.eps_squash == "tanh"
+        self.head = ActionHead(hp.actor_out, "clip", layout)
 
-    def forward(self, s: Tensor, noise: Tensor) -> Tensor:
-        """s (K, B, S); noise (K, G, B, A) -> a (K, B, A)."""
-        return reverse_chain(lambda x, g: self.denoiser(x, g, s), self.schedule, noise.transpose(0, 1),
-                             clip_denoised=self.clip_denoised)
+    def forward(self, s: Tensor, noise: Tensor, return_raw: bool = False) -> Tensor:
+        """s (K, B, S); noise (K, G, B, A) -> a (K, B, A) (and x_0 before the action head, if asked)."""
+        _, x0 = reverse_chain(lambda x, g: self.denoiser(x, g, s), self.schedule, noise.transpose(0, 1),
+                              clip_denoised=self.clip_denoised, squash=self.squash, return_raw=True)
+        a = self.head(x0)
+        return (a, x0) if return_raw else a
 
 
 class GDMDDPG:
@@ -52,15 +61,18 @@ class GDMDDPG:
 
     def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
                  lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32,
-                 schedules: Sequence[str] | None = None):
+                 schedules: Sequence[str] | None = None, layout: tuple[int, int, int] | None = None):
         self.hp, self.K, self.obs_dim, self.act_dim = hp, len(seeds), obs_dim, act_dim
         self.device, self.dtype = torch.device(device), dtype
         init_gens = make_generators(seeds)  # CPU: the same initial weights on every device
         if hp.actor == "diffusion":
-            self.actor = DiffusionActor(self.K, obs_dim, act_dim, init_gens, hp, dtype, schedules, self.device)
+            self.actor = DiffusionActor(self.K, obs_dim, act_dim, init_gens, hp, dtype, schedules, self.device,
+                                        layout)
         else:
-            self.actor = MLPActor(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype)
-        self.critic = Critic(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype)
+            self.actor = MLPActor(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype,
+                                  ActionHead(hp.actor_out, "tanh", layout))
+        self.critic = make_critic(self.K, obs_dim, act_dim, init_gens, hp, layout, dtype)
+        self.split = hasattr(self.critic, "parts")
         self.actor.to(self.device)
         self.critic.to(self.device)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
@@ -71,12 +83,13 @@ class GDMDDPG:
         self.gens = make_generators([s + 104729 for s in seeds], self.device)  # acting and training noise
 
     # -- policy -----------------------------------------------------------------------------------
-    def _policy(self, actor, s: Tensor, gens=None) -> Tensor:
+    def _policy(self, actor, s: Tensor, gens=None, return_raw: bool = False) -> Tensor:
+        """Actions (K, B, A) for states s (K, B, S); with ``return_raw`` also the pre-squash values."""
         if self.hp.actor == "diffusion":
             B = s.shape[1]
             noise = randn(gens or self.gens, (self.hp.diffusion_steps, B, self.act_dim), self.dtype, self.device)
-            return actor(s, noise)
-        return actor(s)
+            return actor(s, noise, return_raw=return_raw)
+        return actor(s, return_raw=return_raw)
 
     @torch.no_grad()
     def act(self, obs: Tensor, explore: bool = True, gens=None) -> Tensor:
@@ -95,14 +108,25 @@ class GDMDDPG:
         """One gradient step for every agent; returns per-agent losses (K,) and |TD errors| (K, B)."""
         s, a, r, s2, d, w = batch.obs, batch.act, batch.rew, batch.next_obs, batch.done, batch.weights
         with torch.no_grad():
-            y = r + self.hp.gamma * (1.0 - d) * self.critic_t(s2, self._policy(self.actor_t, s2))
-        td = self.critic(s, a) - y
-        critic_loss = (w * td.pow(2)).mean(-1)
+            q_next = self.critic_t(s2, self._policy(self.actor_t, s2))
+        if self.split:
+            r_beam = batch.rew_beam
+            y = (r - r_beam) + self.hp.gamma * (1.0 - d) * q_next
+            rb, c = self.critic.parts(s, a)
+            td = rb + c - (y + r_beam)  # the TD error of the total Q (PER priorities)
+            critic_loss = (w * ((rb - r_beam).pow(2) + (c - y).pow(2))).mean(-1)
+        else:
+            y = r + self.hp.gamma * (1.0 - d) * q_next
+            td = self.critic(s, a) - y
+            critic_loss = (w * td.pow(2)).mean(-1)
         self.critic_opt.zero_grad()
         critic_loss.sum().backward()
         self.critic_opt.step()
 
-        actor_loss = -self.critic(s, self._policy(self.actor, s)).mean(-1)
+        a_pi, u = self._policy(self.actor, s, return_raw=True)
+        actor_loss = -self.critic(s, a_pi).mean(-1)
+        if self.hp.action_l2 > 0:
+            actor_loss = actor_loss + self.hp.action_l2 * self.actor.head.penalty(u)
         self.actor_opt.zero_grad()
         actor_loss.sum().backward(inputs=self.actor_opt.params)
         self.actor_opt.step()

@@ -13,7 +13,8 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["BatchedLinear", "BatchedMLP", "sinusoidal_embedding", "Denoiser", "MLPActor", "Critic", "GaussianActor"]
+__all__ = ["BatchedLinear", "BatchedMLP", "sinusoidal_embedding", "Denoiser", "MLPActor", "Critic", "GaussianActor",
+           "ActionFeatures", "ActionHead", "SplitCritic", "make_critic"]
 
 
 class BatchedLinear(nn.Module):
@@ -38,16 +39,21 @@ class BatchedLinear(nn.Module):
 
 
 class BatchedMLP(nn.Module):
-    """Linear layers with ReLU between them (none after the last)."""
+    """Linear layers with ReLU between them (none after the last); with ``layer_norm``, each hidden
+    layer is normalised over its features (no affine part) before the ReLU, as in critics with LayerNorm."""
 
-    def __init__(self, K: int, sizes: Sequence[int], generators: Sequence[torch.Generator], dtype=torch.float32):
+    def __init__(self, K: int, sizes: Sequence[int], generators: Sequence[torch.Generator], dtype=torch.float32,
+                 layer_norm: bool = False):
         super().__init__()
         self.layers = nn.ModuleList(BatchedLinear(K, a, b, generators, dtype) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.layer_norm = layer_norm
 
     def forward(self, x: Tensor) -> Tensor:
         for i, layer in enumerate(self.layers):
             x = layer(x)
             if i < len(self.layers) - 1:
+                if self.layer_norm:
+                    x = nn.functional.layer_norm(x, x.shape[-1:])
                 x = torch.relu(x)
         return x
 
@@ -84,25 +90,78 @@ class Denoiser(nn.Module):
         return self.mid(torch.cat([x, t, s], dim=-1))
 
 
-class MLPActor(nn.Module):
-    """DDPG's deterministic actor: s -> 256 -> 256 -> tanh, in [-1, 1]^A."""
+class ActionHead:
+    """How a deterministic actor's unbounded output u becomes an action in [-1, 1]^A (``HParams.actor_out``).
 
-    def __init__(self, K: int, obs_dim: int, act_dim: int, generators, hidden: int = 256, dtype=torch.float32):
+    ``"box"`` (the paper): tanh(u) for the MLP actor, clip(u, -1, 1) for the diffusion chain's x_0.
+    ``"structured"`` **(choice)**, for the ISAC layout (M, N, L): the beam entries as u_W / ||u_W||_2
+    (the direction, which is all the full-power decoding keeps; every entry in [-1, 1] and none at +-1
+    unless u_W is one-hot), the phases and the yaw wrapped, ((u + 1) mod 2) - 1, so that theta = pi (u + 1)
+    mod 2 pi and yaw = pi u are periodic with no bound to saturate against, and the speed as in "box".
+    Without a layout (None) it is "box". ``penalty(u)`` is mean((u - box(u))^2) over the entries that a
+    box bounds (tanh: u itself; clip: the excess beyond +-1), for ``HParams.action_l2``.
+    """
+
+    def __init__(self, kind: str, squash: str, layout: tuple[int, int, int] | None):
+        if kind not in ("box", "structured"):
+            raise ValueError(f"actor_out must be 'box' or 'structured', got {kind!r}")
+        self.kind = kind if layout is not None else "box"
+        self.squash = squash  # "tanh" (MLP actor) or "clip" (diffusion)
+        if layout is not None:
+            M, N, L = layout
+            self.mn2, self.L = 2 * M * N, L
+
+    def _box(self, u: Tensor) -> Tensor:
+        return torch.tanh(u) if self.squash == "tanh" else u.clamp(-1.0, 1.0)
+
+    def __call__(self, u: Tensor) -> Tensor:
+        if self.kind == "box":
+            return self._box(u)
+        w, ph, v, yaw = u[..., : self.mn2], u[..., self.mn2: self.mn2 + self.L], u[..., -2:-1], u[..., -1:]
+        parts = []
+        if self.mn2:
+            parts.append(w / w.pow(2).sum(-1, keepdim=True).add(1e-12).sqrt())
+        wrap = lambda x: torch.remainder(x + 1.0, 2.0) - 1.0  # noqa: E731
+        parts += [wrap(ph), self._box(v), wrap(yaw)]
+        return torch.cat(parts, dim=-1)
+
+    def penalty(self, u: Tensor) -> Tensor:
+        """(K,): mean over batch and bounded entries of the pre-squash penalty."""
+        if self.kind == "structured":
+            u = u[..., -2:-1]
+        x = u if self.squash == "tanh" else u - u.clamp(-1.0, 1.0)
+        return x.pow(2).mean((-1, -2))
+
+
+class MLPActor(nn.Module):
+    """DDPG's deterministic actor: s -> 256 -> 256 -> u, then the action head (tanh: [-1, 1]^A)."""
+
+    def __init__(self, K: int, obs_dim: int, act_dim: int, generators, hidden: int = 256, dtype=torch.float32,
+                 head: ActionHead | None = None):
         super().__init__()
         self.net = BatchedMLP(K, [obs_dim, hidden, hidden, act_dim], generators, dtype)
+        self.head = head or ActionHead("box", "tanh", None)
 
-    def forward(self, s: Tensor) -> Tensor:
-        return torch.tanh(self.net(s))
+    def forward(self, s: Tensor, return_raw: bool = False) -> Tensor:
+        u = self.net(s)
+        return (self.head(u), u) if return_raw else self.head(u)
 
 
 class Critic(nn.Module):
-    """Q(s, a): [s, a] -> 256 -> 256 -> 1 (ReLU), batched over agents -> (K, B)."""
+    """Q(s, a): [s, phi(a)] -> 256 -> 256 -> 1 (ReLU), batched over agents -> (K, B).
 
-    def __init__(self, K: int, obs_dim: int, act_dim: int, generators, hidden: int = 256, dtype=torch.float32):
+    ``feats`` is the critic's view of the action (`ActionFeatures`); None is the raw action (the paper)."""
+
+    def __init__(self, K: int, obs_dim: int, act_dim: int, generators, hidden: int = 256, dtype=torch.float32,
+                 feats: "ActionFeatures | None" = None, layer_norm: bool = False):
         super().__init__()
-        self.net = BatchedMLP(K, [obs_dim + act_dim, hidden, hidden, 1], generators, dtype)
+        self.feats = feats
+        n_in = obs_dim + (act_dim if feats is None else feats.dim)
+        self.net = BatchedMLP(K, [n_in, hidden, hidden, 1], generators, dtype, layer_norm)
 
     def forward(self, s: Tensor, a: Tensor) -> Tensor:
+        if self.feats is not None:
+            a = self.feats(a)
         return self.net(torch.cat([s, a], dim=-1)).squeeze(-1)
 
 
@@ -129,3 +188,91 @@ class GaussianActor(nn.Module):
         logp = (-0.5 * xi.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         logp = logp - (2 * (math.log(2) - u - nn.functional.softplus(-2 * u))).sum(-1)
         return a, logp
+
+
+class ActionFeatures:
+    """phi(a): what the critic sees of an ISAC action (``HParams.critic_input``), differentiable in a.
+
+    The action layout is MODEL.md's: Re W (M N), Im W (M N), L phases, speed, yaw, all in [-1, 1].
+
+    ``"raw"`` (the paper): phi(a) = a.
+    ``"decoded"`` **(choice)**: what the environment does with a (`moisac.mdp.decode_action`), less the
+    constants: W / ||W||_F scaled by sqrt(M N) (the beam's direction; its length is thrown away by the
+    full-power decoding), cos and sin of theta = pi (a + 1) (a phase is periodic: a = -1 and +1 are the
+    same phase), the speed entry as it is, and cos and sin of yaw = pi a. Size 2 M N + 2 L + 3.
+
+    ``flight(a)`` is the part that moves the UAV, [a_v, cos(pi a_yaw), sin(pi a_yaw)] (3), what the
+    flight head of `SplitCritic` sees. ``layout = (M, N, L)``; (0, 0, 0) for the flight-only hybrid's
+    (speed, yaw) action. Shapes: a (..., A) -> (..., dim).
+    """
+
+    def __init__(self, layout: tuple[int, int, int], mode: str = "decoded"):
+        if mode not in ("raw", "decoded"):
+            raise ValueError(f"critic_input must be 'raw' or 'decoded', got {mode!r}")
+        self.M, self.N, self.L = (int(x) for x in layout)
+        self.mode = mode
+        self.mn = self.M * self.N
+        self.act_dim = 2 * self.mn + self.L + 2
+        self.dim = self.act_dim if mode == "raw" else 2 * self.mn + 2 * self.L + 3
+        self.flight_dim = 3
+
+    def __call__(self, a: Tensor) -> Tensor:
+        if self.mode == "raw":
+            return a
+        w = a[..., : 2 * self.mn]
+        parts = []
+        if self.mn:
+            norm = w.pow(2).sum(-1, keepdim=True).add(1e-12).sqrt()
+            parts.append(w * (math.sqrt(self.mn) / norm))
+        th = math.pi * (a[..., 2 * self.mn: 2 * self.mn + self.L] + 1.0)
+        parts += [torch.cos(th), torch.sin(th), self.flight(a)]
+        return torch.cat(parts, dim=-1)
+
+    def flight(self, a: Tensor) -> Tensor:
+        yaw = math.pi * a[..., -1:]
+        return torch.cat([a[..., -2:-1], torch.cos(yaw), torch.sin(yaw)], dim=-1)
+
+
+class SplitCritic(nn.Module):
+    """Q(s, a) = r^(s, a) + C(s, a_flight): the slot's beam reward plus the value of the flight.
+
+    The beam (W, theta) changes the slot's rate and gain but never the next state, which only the
+    speed and yaw set (Eq. 15); so Q(s, a) = E[r_beam | s, a] + E[r_flight + gamma V(s') | s, v, yaw]
+    holds exactly, with r_beam = zeta1 eta1 R^U + zeta2 eta2 G' and r_flight = zeta3 eta3 E' - PV.
+    The beam head r^ (s, phi(a)) -> 1 is a regression on the observed r_beam (no bootstrap); the flight
+    head C (s, phi_flight(a)) -> 1 is learned by TD and sees the speed and yaw only, so the boundary
+    cliff (PV = 50) is learned where the beam is not. ``forward`` is the total, (K, B).
+    """
+
+    def __init__(self, K: int, obs_dim: int, feats: ActionFeatures, generators, hidden: int = 256,
+                 dtype=torch.float32, layer_norm: bool = False):
+        super().__init__()
+        self.feats = feats
+        self.beam = BatchedMLP(K, [obs_dim + feats.dim, hidden, hidden, 1], generators, dtype, layer_norm)
+        self.flight = BatchedMLP(K, [obs_dim + feats.flight_dim, hidden, hidden, 1], generators, dtype, layer_norm)
+
+    def parts(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
+        """(r^(s, a), C(s, a_flight)), each (K, B)."""
+        rb = self.beam(torch.cat([s, self.feats(a)], dim=-1)).squeeze(-1)
+        c = self.flight(torch.cat([s, self.feats.flight(a)], dim=-1)).squeeze(-1)
+        return rb, c
+
+    def forward(self, s: Tensor, a: Tensor) -> Tensor:
+        rb, c = self.parts(s, a)
+        return rb + c
+
+
+def make_critic(K: int, obs_dim: int, act_dim: int, generators, hp, layout, dtype=torch.float32) -> nn.Module:
+    """The critic ``hp`` asks for (``hp.critic``, ``hp.critic_input``, ``hp.critic_layer_norm``).
+
+    ``layout = (M, N, L)`` of the ISAC action (`ActionFeatures`), or None for an action of no known
+    layout (the Pendulum sanity check), which gets the paper's critic on the raw action."""
+    if layout is None:
+        return Critic(K, obs_dim, act_dim, generators, hp.hidden, dtype, layer_norm=hp.critic_layer_norm)
+    feats = ActionFeatures(layout, hp.critic_input)
+    if feats.act_dim != act_dim:
+        raise ValueError(f"action layout {tuple(layout)} has {feats.act_dim} entries, the action {act_dim}")
+    if hp.critic == "split":
+        return SplitCritic(K, obs_dim, feats, generators, hp.hidden, dtype, layer_norm=hp.critic_layer_norm)
+    return Critic(K, obs_dim, act_dim, generators, hp.hidden, dtype, feats=None if feats.mode == "raw" else feats,
+                  layer_norm=hp.critic_layer_norm)

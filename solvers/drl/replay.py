@@ -102,6 +102,7 @@ class Batch(NamedTuple):
     next_obs: Tensor  # (K, B, S)
     done: Tensor  # (K, B)
     weights: Tensor  # (K, B) importance weights c_i / max c (ones for uniform / ere)
+    rew_beam: Tensor  # (K, B) the part of rew that the beam sets (nets.SplitCritic); zeros if not given
 
 
 class ReplayBuffer:
@@ -120,6 +121,7 @@ class ReplayBuffer:
         self.rew = torch.zeros(K, cap, **kw)
         self.next_obs = torch.zeros(K, cap, obs_dim, **kw)
         self.done = torch.zeros(K, cap, **kw)
+        self.rew_beam = torch.zeros(K, cap, **kw)
         # Raw priorities p_i (Eq. 44); unused slots hold 0 and are never inside a window. prio_pow
         # caches p_i**beta1 in float64 (what Eq. 45 sums), kept in step with prio on every write,
         # so that sample() does nothing per call but the cumulative sum over the window.
@@ -146,11 +148,12 @@ class ReplayBuffer:
             raise ValueError(f"expected shape {shape}, got {tuple(t.shape)}")
         return t
 
-    def add(self, obs, act, rew, next_obs, done) -> None:
+    def add(self, obs, act, rew, next_obs, done, rew_beam=None) -> None:
         """Write one transition per agent at slot ``ptr`` (overwriting the oldest when full).
 
-        Shapes (K, S), (K, A), (K,), (K, S), (K,); numpy arrays or tensors. The new transitions get
-        the current maximum priority of their agent, so PER/RPER sample them soon.
+        Shapes (K, S), (K, A), (K,), (K, S), (K,) and (K,) for ``rew_beam`` (the beam's part of the
+        reward, zeros if None); numpy arrays or tensors. The new transitions get the current maximum
+        priority of their agent, so PER/RPER sample them soon.
         """
         K, S, A = self.K, self.obs_dim, self.act_dim
         p = self.ptr
@@ -159,6 +162,7 @@ class ReplayBuffer:
         self.rew[:, p] = self._as(rew, (K,))
         self.next_obs[:, p] = self._as(next_obs, (K, S))
         self.done[:, p] = self._as(done, (K,))
+        self.rew_beam[:, p] = 0.0 if rew_beam is None else self._as(rew_beam, (K,))
         self.prio[:, p] = self.max_prio
         self.prio_pow[:, p] = self._pow(self.max_prio)
         self.ptr = (p + 1) % self.cfg.capacity
@@ -236,7 +240,8 @@ class ReplayBuffer:
         idx = (j + start) % self.cfg.capacity  # (K, B) physical slots
         a = self._agents[:, None]
         return Batch(idx=idx, obs=self.obs[a, idx], act=self.act[a, idx], rew=self.rew[a, idx],
-                     next_obs=self.next_obs[a, idx], done=self.done[a, idx], weights=weights)
+                     next_obs=self.next_obs[a, idx], done=self.done[a, idx], weights=weights,
+                     rew_beam=self.rew_beam[a, idx])
 
     def update_priorities(self, idx: Tensor, td_error: Tensor) -> None:
         """Set ``p_i = |delta_i| + eps_p`` (Eq. 44) at the sampled slots; no-op for uniform / ere.
@@ -260,7 +265,8 @@ class ReplayBuffer:
         return {
             "config": asdict(self.cfg), "K": self.K, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "obs": self.obs.clone(), "act": self.act.clone(), "rew": self.rew.clone(),
-            "next_obs": self.next_obs.clone(), "done": self.done.clone(), "prio": self.prio.clone(),
+            "next_obs": self.next_obs.clone(), "done": self.done.clone(), "rew_beam": self.rew_beam.clone(),
+            "prio": self.prio.clone(),
             "max_prio": self.max_prio.clone(), "ptr": self.ptr, "size": self._size,
         }
 
@@ -269,7 +275,7 @@ class ReplayBuffer:
         if (d["K"], d["obs_dim"], d["act_dim"], d["config"]["capacity"]) != (
                 self.K, self.obs_dim, self.act_dim, self.cfg.capacity):
             raise ValueError("state_dict does not match this buffer's K, obs_dim, act_dim, capacity")
-        for name in ("obs", "act", "rew", "next_obs", "done", "prio", "max_prio"):
+        for name in ("obs", "act", "rew", "next_obs", "done", "rew_beam", "prio", "max_prio"):
             getattr(self, name).copy_(torch.as_tensor(d[name]))
         self.prio_pow.copy_(self._pow(self.prio))
         self.ptr, self._size = int(d["ptr"]), int(d["size"])

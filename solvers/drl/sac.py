@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from .common import HParams, make_generators, randn, soft_update
-from .nets import Critic, GaussianActor
+from .nets import GaussianActor, make_critic
 from .optim import BatchedAdam
 
 __all__ = ["SAC"]
@@ -25,13 +25,15 @@ __all__ = ["SAC"]
 
 class SAC:
     def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
-                 lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32, schedules=None):
+                 lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32, schedules=None,
+                 layout: tuple[int, int, int] | None = None):
         self.hp, self.K, self.obs_dim, self.act_dim = hp, len(seeds), obs_dim, act_dim
         self.device, self.dtype = torch.device(device), dtype
         init_gens = make_generators(seeds)
         self.actor = GaussianActor(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype).to(self.device)
-        self.q1 = Critic(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype).to(self.device)
-        self.q2 = Critic(self.K, obs_dim, act_dim, init_gens, hp.hidden, dtype).to(self.device)
+        self.q1 = make_critic(self.K, obs_dim, act_dim, init_gens, hp, layout, dtype).to(self.device)
+        self.q2 = make_critic(self.K, obs_dim, act_dim, init_gens, hp, layout, dtype).to(self.device)
+        self.split = hasattr(self.q1, "parts")
         self.q1_t = copy.deepcopy(self.q1).requires_grad_(False)
         self.q2_t = copy.deepcopy(self.q2).requires_grad_(False)
         self.log_alpha = torch.nn.Parameter(torch.full((self.K,), float(torch.log(torch.tensor(hp.sac_init_alpha))),
@@ -59,9 +61,17 @@ class SAC:
         with torch.no_grad():
             a2, logp2 = self.actor(s2, self._xi(B))
             q_next = torch.minimum(self.q1_t(s2, a2), self.q2_t(s2, a2)) - alpha * logp2
+        if self.split:  # nets.SplitCritic: the beam head regresses on r_beam, the flight head does TD
+            r_beam = batch.rew_beam
+            y = (r - r_beam) + self.hp.gamma * (1.0 - d) * q_next
+            (rb1, c1), (rb2, c2) = self.q1.parts(s, a), self.q2.parts(s, a)
+            td1, td2 = rb1 + c1 - (y + r_beam), rb2 + c2 - (y + r_beam)
+            critic_loss = ((w * ((rb1 - r_beam).pow(2) + (c1 - y).pow(2))).mean(-1)
+                           + (w * ((rb2 - r_beam).pow(2) + (c2 - y).pow(2))).mean(-1))
+        else:
             y = r + self.hp.gamma * (1.0 - d) * q_next
-        td1, td2 = self.q1(s, a) - y, self.q2(s, a) - y
-        critic_loss = (w * td1.pow(2)).mean(-1) + (w * td2.pow(2)).mean(-1)
+            td1, td2 = self.q1(s, a) - y, self.q2(s, a) - y
+            critic_loss = (w * td1.pow(2)).mean(-1) + (w * td2.pow(2)).mean(-1)
         self.critic_opt.zero_grad()
         critic_loss.sum().backward()
         self.critic_opt.step()

@@ -148,8 +148,10 @@ def _make_agent(spec: TrainSpec, obs_dim: int, act_dim: int):
     if spec.method == "random":
         return None
     cls = SAC if spec.hp.algo == "sac" else GDMDDPG
+    s0 = spec.scenarios[0]
+    layout = (s0.M, s0.N, s0.L) if spec.action_mode == "full" else (0, 0, 0)  # the flight-only action: (v, yaw)
     return cls(obs_dim, act_dim, spec.hp, spec.seeds, lrs=spec.lrs, device=spec.device,
-               dtype=resolve_dtype(spec.dtype), schedules=spec.schedules)
+               dtype=resolve_dtype(spec.dtype), schedules=spec.schedules, layout=layout)
 
 
 def _write_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
@@ -339,7 +341,8 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
             obs2, r, term, _, info = env.step(a_np)
             acc.add(r, info)
             if agent is not None:
-                buffer.add(obs, a_np, r, obs2, term.astype(float))
+                terms = info["reward_terms"]  # [zeta1 eta1 R^U, zeta2 eta2 G', zeta3 eta3 E', -PV violation]
+                buffer.add(obs, a_np, r, obs2, term.astype(float), rew_beam=terms[:, 0] + terms[:, 1])
                 if steps >= spec.hp.learning_starts and buffer.size >= spec.hp.batch_size:
                     for _ in range(spec.hp.updates_per_step):
                         batch = buffer.sample(spec.hp.batch_size, sample_gens, u=t + 1, U=T, progress=steps / total)

@@ -1,0 +1,144 @@
+"""What the learners' fixes of issue 10 compute: the critic's decoded view of the action, the split
+critic's targets, the structured action head, and the reward terms the environment reports."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from moisac import Scenario
+from moisac.mdp import decode_action
+from moisac.vec import BatchedIRSISACEnv
+from solvers.drl.common import HParams
+from solvers.drl.gdmddpg import GDMDDPG
+from solvers.drl.nets import ActionFeatures, ActionHead, SplitCritic, make_critic
+from solvers.drl.replay import ReplayBuffer, ReplayConfig
+from solvers.drl.sac import SAC
+
+M, N, L = 4, 3, 16
+A = 2 * M * N + L + 2
+
+
+def test_decoded_features_are_what_the_environment_decodes():
+    """phi(a) against moisac.mdp.decode_action: the W direction, cos/sin of every phase and of the yaw."""
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-1, 1, size=(5, A))
+    W, theta, v, yaw = decode_action(a, M, N, L, p_max=1.0, v_max=30.0)
+    f = ActionFeatures((M, N, L)).__call__(torch.tensor(a)).numpy()
+    mn = M * N
+    w_dir = np.concatenate([W.real.reshape(5, -1), W.imag.reshape(5, -1)], axis=-1) * math.sqrt(mn)  # ||W||_F = 1
+    np.testing.assert_allclose(f[:, :2 * mn], w_dir, atol=1e-9)
+    np.testing.assert_allclose(f[:, 2 * mn:2 * mn + L], np.cos(theta), atol=1e-12)
+    np.testing.assert_allclose(f[:, 2 * mn + L:2 * mn + 2 * L], np.sin(theta), atol=1e-12)
+    np.testing.assert_allclose(f[:, -3], a[:, -2])  # the speed entry, affine in v
+    np.testing.assert_allclose(f[:, -2:], np.stack([np.cos(yaw), np.sin(yaw)], -1), atol=1e-12)
+    # Invariances the decoding has: the length of W_raw, and a phase or yaw entry of -1 or +1.
+    b = a.copy()
+    b[:, :2 * mn] *= 0.3
+    b[:, 2 * mn] = -1.0
+    c = b.copy()
+    c[:, 2 * mn] = 1.0
+    fb, fc = (ActionFeatures((M, N, L))(torch.tensor(x)).numpy() for x in (b, c))
+    np.testing.assert_allclose(fb, fc, atol=1e-12)
+    np.testing.assert_allclose(fb[:, :2 * mn], f[:, :2 * mn], atol=1e-9)
+    assert ActionFeatures((M, N, L), "raw")(torch.tensor(a)).numpy().tolist() == a.tolist()
+
+
+def test_structured_head_stays_in_the_box_wraps_phases_and_keeps_the_beam_direction():
+    head = ActionHead("structured", "tanh", (M, N, L))
+    u = torch.randn(2, 7, A, dtype=torch.float64) * 5
+    a = head(u)
+    assert a.shape == u.shape and a.abs().max() <= 1.0
+    mn2 = 2 * M * N
+    # The beam: the direction of u_W (what decode_action keeps).
+    d = u[..., :mn2] / u[..., :mn2].norm(dim=-1, keepdim=True)
+    np.testing.assert_allclose(a[..., :mn2].numpy(), d.numpy(), atol=1e-12)
+    Wa = decode_action(a.numpy(), M, N, L, 1.0, 30.0)[0]  # full power, the direction of u_W
+    Wd = (d[..., :M * N] + 1j * d[..., M * N:]).numpy().reshape(Wa.shape)
+    np.testing.assert_allclose(Wa, Wd, atol=1e-12)
+    # Phases and yaw: theta = pi (u + 1) mod 2 pi, the same angle as the unbounded output.
+    th_a = np.pi * (a[..., mn2:mn2 + L].numpy() + 1)
+    th_u = np.pi * (u[..., mn2:mn2 + L].numpy() + 1)
+    np.testing.assert_allclose(np.exp(1j * th_a), np.exp(1j * th_u), atol=1e-9)
+    np.testing.assert_allclose(np.exp(1j * np.pi * a[..., -1].numpy()), np.exp(1j * np.pi * u[..., -1].numpy()), atol=1e-9)
+    np.testing.assert_allclose(a[..., -2].numpy(), np.tanh(u[..., -2].numpy()))
+    # The gradient through a wrapped entry is 1: nothing to saturate against.
+    x = torch.tensor([[[0.0] * (A - 3) + [7.3, 0.2, -5.1]]], requires_grad=True)
+    head(x)[..., -3].sum().backward()
+    assert x.grad[0, 0, -3] == 1.0
+    # "box" is the paper's tanh; the diffusion chain's box is the clip, with the excess penalised.
+    np.testing.assert_allclose(ActionHead("box", "tanh", (M, N, L))(u).numpy(), np.tanh(u.numpy()))
+    clip = ActionHead("box", "clip", (M, N, L))
+    z = torch.tensor([[[2.0, -0.5, -3.0]]])
+    assert clip.penalty(z).item() == pytest.approx((1.0 ** 2 + 0 + 2.0 ** 2) / 3)
+
+
+def test_split_critic_targets_sum_to_the_one_critic_target():
+    """Q = r^ + C with r^ -> r_beam and C -> r_flight + gamma Q'(s', mu'(s')): the two targets add up to
+    the paper's y = r + gamma Q'(s', mu'(s')), and the flight head does not see the beam entries."""
+    hp = HParams(hidden=16, actor="mlp")
+    agent = GDMDDPG(16, A, hp, [0, 1], layout=(M, N, L))
+    assert isinstance(agent.critic, SplitCritic)
+    s = torch.rand(2, 5, 16)
+    a = torch.rand(2, 5, A) * 2 - 1
+    rb, c = agent.critic.parts(s, a)
+    b = a.clone()
+    b[..., :-2] = torch.rand(2, 5, A - 2)  # another beam, the same flight
+    assert torch.equal(agent.critic.parts(s, b)[1], c)
+    assert not torch.equal(agent.critic.parts(s, b)[0], rb)
+    torch.testing.assert_close(agent.critic(s, a), rb + c)
+
+    buf = ReplayBuffer(2, 16, A, ReplayConfig(capacity=50))
+    for _ in range(20):
+        r = np.random.rand(2)
+        buf.add(np.random.rand(2, 16), np.random.rand(2, A), r, np.random.rand(2, 16), np.zeros(2), rew_beam=0.3 * r)
+    batch = buf.sample(8, [torch.Generator().manual_seed(k) for k in range(2)])
+    torch.testing.assert_close(batch.rew_beam, 0.3 * batch.rew)
+    with torch.no_grad():
+        q_next = agent.critic_t(batch.next_obs, agent._policy(agent.actor_t, batch.next_obs))
+        y_c = (batch.rew - batch.rew_beam) + hp.gamma * (1 - batch.done) * q_next
+        rb, c = agent.critic.parts(batch.obs, batch.act)
+        loss = ((rb - batch.rew_beam) ** 2 + (c - y_c) ** 2).mean(-1)
+    out = agent.update(batch)
+    torch.testing.assert_close(out["critic_loss"], loss)
+    y = batch.rew + hp.gamma * (1 - batch.done) * q_next
+    torch.testing.assert_close(out["td"], (rb + c - y).abs())
+    # The replay buffer keeps the beam reward across a checkpoint.
+    buf2 = ReplayBuffer(2, 16, A, ReplayConfig(capacity=50))
+    buf2.load_state_dict(buf.state_dict())
+    assert torch.equal(buf2.rew_beam, buf.rew_beam)
+
+
+def test_papers_critic_and_head_are_selectable():
+    hp = HParams(hidden=8, critic="mlp", critic_input="raw", actor_out="box", actor="mlp")
+    agent = GDMDDPG(16, A, hp, [0], layout=(M, N, L))
+    assert not hasattr(agent.critic, "parts") and agent.critic.feats is None
+    assert agent.actor.head.kind == "box"
+    sac = SAC(16, A, HParams(hidden=8, algo="sac"), [0], layout=(M, N, L))
+    assert isinstance(sac.q1, SplitCritic)
+    assert not hasattr(make_critic(1, 3, 1, [torch.Generator()], HParams(hidden=4), None), "parts")  # no layout
+
+
+@pytest.mark.parametrize("zeta", [(1.0, 1.0, 1.0), (0.2, 0.5, 0.3)])
+def test_reward_terms_add_up_to_the_reward(zeta):
+    sc = Scenario().with_overrides({"reward.zeta": list(zeta), "horizon.slots": 5})
+    env = BatchedIRSISACEnv([sc] * 3)
+    env.reset(seed=[0, 1, 2])
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        _, r, _, _, info = env.step(rng.uniform(-1, 1, size=(3, A)))
+        t = info["reward_terms"]
+        np.testing.assert_allclose(t.sum(-1), r, atol=1e-12)
+        np.testing.assert_allclose(t[:, 3], -sc.reward.penalty * info["violation"])
+        np.testing.assert_allclose(t[:, 0], zeta[0] * sc.reward.eta[0] * info["rate"], atol=1e-12)
+
+
+def test_conditioned_env_reports_its_own_reward_terms():
+    from solvers.drl.conditioned import ZetaConditionedVecEnv
+
+    sc = Scenario().with_overrides({"horizon.slots": 4})
+    env = ZetaConditionedVecEnv(BatchedIRSISACEnv([sc] * 2), mode="draw")
+    env.reset(seed=[0, 1])
+    _, r, _, _, info = env.step(np.random.default_rng(0).uniform(-1, 1, size=(2, A)))
+    np.testing.assert_allclose(info["reward_terms"].sum(-1), r, atol=1e-12)
