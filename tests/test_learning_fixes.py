@@ -142,3 +142,25 @@ def test_conditioned_env_reports_its_own_reward_terms():
     env.reset(seed=[0, 1])
     _, r, _, _, info = env.step(np.random.default_rng(0).uniform(-1, 1, size=(2, A)))
     np.testing.assert_allclose(info["reward_terms"].sum(-1), r, atol=1e-12)
+
+
+def test_n_step_returns_by_hand():
+    """R = sum_{j<m} gamma^j r_{i+j} up to the first terminal transition and never past the newest one."""
+    buf = ReplayBuffer(1, 1, 1, ReplayConfig(capacity=8))
+    rews = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]
+    done = [0, 0, 1, 0, 0, 0, 0, 0, 0, 0]
+    for t, (r, d) in enumerate(zip(rews, done)):
+        buf.add([[t]], [[0.0]], [r], [[t + 1]], [float(d)])
+    g = 0.5
+    # Ten writes into 8 slots: slots hold t = 8, 9, 2, 3, ..., 7 (slot = t mod 8); the newest is t = 9.
+    R, last, disc = buf._n_step(torch.tensor([[2, 3, 7, 0, 1]]), 3, g)
+    # t=2 is terminal: m = 1. t=3: 4 + g 5 + g^2 6. t=7: 8 + g 9 + g^2 10 (wrapping). t=8: 9 + g 10, then
+    # the newest ends it. t=9: 10 alone.
+    np.testing.assert_allclose(R[0].numpy(), [3, 4 + g * 5 + g * g * 6, 8 + g * 9 + g * g * 10, 9 + g * 10, 10])
+    np.testing.assert_allclose(disc[0].numpy(), [g, g ** 3, g ** 3, g ** 2, g])
+    assert last[0].tolist() == [2, 5, 1, 1, 1]
+    b = buf.sample(4, [torch.Generator().manual_seed(0)], n_step=3, gamma=g)
+    b1 = buf.sample(4, [torch.Generator().manual_seed(0)])
+    assert b.discount is not None and b1.discount is None and torch.equal(b.idx, b1.idx)
+    # The bootstrap state is the next state of the last step taken: t_last + 1.
+    assert buf.next_obs[0, last[0], 0].tolist() == [3, 6, 10, 10, 10]

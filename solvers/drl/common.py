@@ -59,6 +59,7 @@ class HParams:
     # W / ||W||_F and cos / sin of every phase and of the yaw (nets.ActionFeatures).
     critic_input: Literal["raw", "decoded"] = "decoded"
     critic_layer_norm: bool = False  # LayerNorm on the critic's hidden layers
+    n_step: int = 1  # n-step TD targets (replay.ReplayBuffer._n_step); 1 is the paper's one-step target
     # (choice) how a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
     # actor, the final clip for the diffusion chain) or "structured" (the beam's direction, phases and
     # yaw wrapped modulo their period, the speed boxed; nets.ActionHead). SAC keeps its tanh.
@@ -83,7 +84,7 @@ class HParams:
 
     def validate(self, prefix: str = "hp") -> None:
         pos = ["actor_lr", "critic_lr", "alpha_lr", "batch_size", "buffer_size", "hidden", "diffusion_steps",
-               "f_min", "updates_per_step", "sac_init_alpha", "zeta_alpha"]
+               "f_min", "updates_per_step", "sac_init_alpha", "zeta_alpha", "n_step"]
         for name in pos:
             v = getattr(self, name)
             if not (v > 0 and v == v and v != float("inf")):

@@ -107,16 +107,17 @@ class GDMDDPG:
     def update(self, batch) -> dict[str, Tensor]:
         """One gradient step for every agent; returns per-agent losses (K,) and |TD errors| (K, B)."""
         s, a, r, s2, d, w = batch.obs, batch.act, batch.rew, batch.next_obs, batch.done, batch.weights
+        gamma = self.hp.gamma if batch.discount is None else batch.discount  # gamma^m for n-step batches
         with torch.no_grad():
             q_next = self.critic_t(s2, self._policy(self.actor_t, s2))
         if self.split:
             r_beam = batch.rew_beam
-            y = (r - r_beam) + self.hp.gamma * (1.0 - d) * q_next
+            y = (r - r_beam) + gamma * (1.0 - d) * q_next
             rb, c = self.critic.parts(s, a)
             td = rb + c - (y + r_beam)  # the TD error of the total Q (PER priorities)
             critic_loss = (w * ((rb - r_beam).pow(2) + (c - y).pow(2))).mean(-1)
         else:
-            y = r + self.hp.gamma * (1.0 - d) * q_next
+            y = r + gamma * (1.0 - d) * q_next
             td = self.critic(s, a) - y
             critic_loss = (w * td.pow(2)).mean(-1)
         self.critic_opt.zero_grad()

@@ -103,6 +103,7 @@ class Batch(NamedTuple):
     done: Tensor  # (K, B)
     weights: Tensor  # (K, B) importance weights c_i / max c (ones for uniform / ere)
     rew_beam: Tensor  # (K, B) the part of rew that the beam sets (nets.SplitCritic); zeros if not given
+    discount: Tensor | None = None  # (K, B) gamma^m of an n-step batch (rew is then the m-step return); None: gamma
 
 
 class ReplayBuffer:
@@ -206,11 +207,12 @@ class ReplayBuffer:
         return torch.cat((t[:, start:], t[:, : end - cap]), dim=1)
 
     def sample(self, batch_size: int, generators: Sequence[torch.Generator], u: int = 1, U: int = 1,
-               progress: float = 0.0) -> Batch:
+               progress: float = 0.0, n_step: int = 1, gamma: float = 1.0) -> Batch:
         """Draw a (K, B) mini-batch; agent k uses only ``generators[k]``.
 
         ``u``/``U`` set the ERE/RPER window (Eq. 43), ``progress`` in [0, 1] the annealed beta2 of the
-        PER/RPER importance weights (Eq. 46). Sampling is with replacement.
+        PER/RPER importance weights (Eq. 46). Sampling is with replacement. With ``n_step`` > 1 the
+        batch holds n-step returns (`_n_step`).
         """
         if self._size == 0:
             raise ValueError("cannot sample from an empty buffer")
@@ -239,9 +241,37 @@ class ReplayBuffer:
 
         idx = (j + start) % self.cfg.capacity  # (K, B) physical slots
         a = self._agents[:, None]
+        if n_step > 1:
+            rew, last, discount = self._n_step(idx, int(n_step), float(gamma))
+            return Batch(idx=idx, obs=self.obs[a, idx], act=self.act[a, idx], rew=rew,
+                         next_obs=self.next_obs[a, last], done=self.done[a, last], weights=weights,
+                         rew_beam=self.rew_beam[a, idx], discount=discount)
         return Batch(idx=idx, obs=self.obs[a, idx], act=self.act[a, idx], rew=self.rew[a, idx],
                      next_obs=self.next_obs[a, idx], done=self.done[a, idx], weights=weights,
                      rew_beam=self.rew_beam[a, idx])
+
+    def _n_step(self, idx: Tensor, n: int, gamma: float) -> tuple[Tensor, Tensor, Tensor]:
+        """n-step returns from slots ``idx`` (K, B): (R, last, gamma^m) with
+
+            R = sum_{j < m} gamma^j r_{i+j},   target = R + gamma^m (1 - done_last) Q'(s'_last, mu'(s'_last)),
+
+        m <= n the steps up to and including the first terminal one, and never past the newest stored
+        transition (transitions of one agent are stored in the order they happened, one per slot)."""
+        cap = self.cfg.capacity
+        a = self._agents[:, None]
+        age = (self.ptr - 1 - idx) % cap  # 0 for the newest transition
+        R = torch.zeros(idx.shape, device=self.device, dtype=self.dtype)
+        disc = torch.ones_like(R)
+        alive = torch.ones(idx.shape, device=self.device, dtype=torch.bool)
+        last = idx.clone()
+        for j in range(n):
+            ij = (idx + j) % cap
+            valid = alive & (age >= j)
+            R = R + torch.where(valid, disc * self.rew[a, ij], 0.0)
+            last = torch.where(valid, ij, last)
+            disc = torch.where(valid, disc * gamma, disc)
+            alive = valid & (self.done[a, ij] == 0)
+        return R, last, disc
 
     def update_priorities(self, idx: Tensor, td_error: Tensor) -> None:
         """Set ``p_i = |delta_i| + eps_p`` (Eq. 44) at the sampled slots; no-op for uniform / ere.

@@ -56,6 +56,7 @@ class SAC:
 
     def update(self, batch) -> dict[str, Tensor]:
         s, a, r, s2, d, w = batch.obs, batch.act, batch.rew, batch.next_obs, batch.done, batch.weights
+        gamma = self.hp.gamma if batch.discount is None else batch.discount  # gamma^m for n-step batches
         B = s.shape[1]
         alpha = self.log_alpha.detach().exp()[:, None]
         with torch.no_grad():
@@ -63,13 +64,13 @@ class SAC:
             q_next = torch.minimum(self.q1_t(s2, a2), self.q2_t(s2, a2)) - alpha * logp2
         if self.split:  # nets.SplitCritic: the beam head regresses on r_beam, the flight head does TD
             r_beam = batch.rew_beam
-            y = (r - r_beam) + self.hp.gamma * (1.0 - d) * q_next
+            y = (r - r_beam) + gamma * (1.0 - d) * q_next
             (rb1, c1), (rb2, c2) = self.q1.parts(s, a), self.q2.parts(s, a)
             td1, td2 = rb1 + c1 - (y + r_beam), rb2 + c2 - (y + r_beam)
             critic_loss = ((w * ((rb1 - r_beam).pow(2) + (c1 - y).pow(2))).mean(-1)
                            + (w * ((rb2 - r_beam).pow(2) + (c2 - y).pow(2))).mean(-1))
         else:
-            y = r + self.hp.gamma * (1.0 - d) * q_next
+            y = r + gamma * (1.0 - d) * q_next
             td1, td2 = self.q1(s, a) - y, self.q2(s, a) - y
             critic_loss = (w * td1.pow(2)).mean(-1) + (w * td2.pow(2)).mean(-1)
         self.critic_opt.zero_grad()

@@ -345,7 +345,8 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
                 buffer.add(obs, a_np, r, obs2, term.astype(float), rew_beam=terms[:, 0] + terms[:, 1])
                 if steps >= spec.hp.learning_starts and buffer.size >= spec.hp.batch_size:
                     for _ in range(spec.hp.updates_per_step):
-                        batch = buffer.sample(spec.hp.batch_size, sample_gens, u=t + 1, U=T, progress=steps / total)
+                        batch = buffer.sample(spec.hp.batch_size, sample_gens, u=t + 1, U=T, progress=steps / total,
+                                              n_step=spec.hp.n_step, gamma=spec.hp.gamma)
                         res = agent.update(batch)
                         buffer.update_priorities(batch.idx, res["td"])
                         losses["critic_loss"] += res["critic_loss"]
