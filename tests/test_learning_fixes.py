@@ -31,8 +31,8 @@ def test_decoded_features_are_what_the_environment_decodes():
     np.testing.assert_allclose(f[:, :2 * mn], w_dir, atol=1e-9)
     np.testing.assert_allclose(f[:, 2 * mn:2 * mn + L], np.cos(theta), atol=1e-12)
     np.testing.assert_allclose(f[:, 2 * mn + L:2 * mn + 2 * L], np.sin(theta), atol=1e-12)
-    np.testing.assert_allclose(f[:, -3], a[:, -2])  # the speed entry, affine in v
-    np.testing.assert_allclose(f[:, -2:], np.stack([np.cos(yaw), np.sin(yaw)], -1), atol=1e-12)
+    # The velocity in units of V_max, then the speed fraction.
+    np.testing.assert_allclose(f[:, -3:], np.stack([v * np.cos(yaw), v * np.sin(yaw), v], -1) / 30.0, atol=1e-12)
     # Invariances the decoding has: the length of W_raw, and a phase or yaw entry of -1 or +1.
     b = a.copy()
     b[:, :2 * mn] *= 0.3
@@ -61,12 +61,26 @@ def test_structured_head_stays_in_the_box_wraps_phases_and_keeps_the_beam_direct
     th_a = np.pi * (a[..., mn2:mn2 + L].numpy() + 1)
     th_u = np.pi * (u[..., mn2:mn2 + L].numpy() + 1)
     np.testing.assert_allclose(np.exp(1j * th_a), np.exp(1j * th_u), atol=1e-9)
-    np.testing.assert_allclose(np.exp(1j * np.pi * a[..., -1].numpy()), np.exp(1j * np.pi * u[..., -1].numpy()), atol=1e-9)
-    np.testing.assert_allclose(a[..., -2].numpy(), np.tanh(u[..., -2].numpy()))
+    # The flight: the last two outputs are a velocity vector; speed fraction tanh(|u|), heading its angle.
+    _, _, v, yaw = decode_action(a.numpy(), M, N, L, 1.0, 30.0)
+    ux, uy = u[..., -2].numpy(), u[..., -1].numpy()
+    np.testing.assert_allclose(v / 30.0, np.tanh(np.hypot(ux, uy)), atol=1e-12)
+    np.testing.assert_allclose(np.exp(1j * yaw), (ux + 1j * uy) / np.hypot(ux, uy), atol=1e-9)
     # The gradient through a wrapped entry is 1: nothing to saturate against.
     x = torch.tensor([[[0.0] * (A - 3) + [7.3, 0.2, -5.1]]], requires_grad=True)
     head(x)[..., -3].sum().backward()
     assert x.grad[0, 0, -3] == 1.0
+    # Exploration noise moves the velocity vector; the phases wrap.
+    eps = torch.zeros_like(a)
+    eps[..., -2:] = torch.tensor([0.2, -0.1], dtype=torch.float64)
+    eps[..., mn2] = 0.5
+    b = head.perturb(a, eps)
+    assert b.abs().max() <= 1.0
+    _, th_b, vb, yb = decode_action(b.numpy(), M, N, L, 1.0, 30.0)
+    vel_a = v * np.exp(1j * yaw) / 30.0 + 0.5 * (0.2 - 0.1j)
+    vel_a = np.where(np.abs(vel_a) > 1, vel_a / np.abs(vel_a), vel_a)
+    np.testing.assert_allclose(vb * np.exp(1j * yb) / 30.0, vel_a, atol=1e-9)
+    np.testing.assert_allclose(np.exp(1j * th_b[..., 0]), np.exp(1j * (th_a[..., 0] + 0.5 * np.pi)), atol=1e-9)
     # "box" is the paper's tanh; the diffusion chain's box is the clip, with the excess penalised.
     np.testing.assert_allclose(ActionHead("box", "tanh", (M, N, L))(u).numpy(), np.tanh(u.numpy()))
     clip = ActionHead("box", "clip", (M, N, L))

@@ -39,6 +39,9 @@ class HParams:
     clip_denoised: bool = True
     noise_sigma: float = 0.2  # sigma^ of Eq. 42 (choice)
     noise_clip: float = 0.5  # b of Eq. 42 (choice)
+    # (choice) the noise perturbation's sigma on the beam entries (W, theta) is beam_noise_scale *
+    # noise_sigma; the speed and yaw keep noise_sigma. 1 is the paper (one sigma for every entry).
+    beam_noise_scale: float = 1.0
     f_min: int = 3000  # RPER F_min (Table I)
     rho: float = 0.996  # ERE recency (MODEL.md)
     beta1: float = 0.6
@@ -93,7 +96,7 @@ class HParams:
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise ConfigError(f"{prefix}.{name}", v, "a number in (0, 1]")
-        for name in ("noise_sigma", "noise_clip", "learning_starts", "action_l2"):
+        for name in ("noise_sigma", "noise_clip", "learning_starts", "action_l2", "beam_noise_scale"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{prefix}.{name}", getattr(self, name), "a number >= 0")
 

@@ -81,6 +81,10 @@ class GDMDDPG:
         self.actor_opt = BatchedAdam(self.actor.parameters(), [a for a, _ in lrs])
         self.critic_opt = BatchedAdam(self.critic.parameters(), [c for _, c in lrs])
         self.gens = make_generators([s + 104729 for s in seeds], self.device)  # acting and training noise
+        # Per-entry sigma of the noise perturbation: hp.beam_noise_scale on the beam entries (all but the last 2).
+        self.noise_sigma = torch.full((act_dim,), hp.noise_sigma, dtype=dtype, device=self.device)
+        if layout is not None and hp.beam_noise_scale != 1.0:
+            self.noise_sigma[:-2] *= hp.beam_noise_scale
 
     # -- policy -----------------------------------------------------------------------------------
     def _policy(self, actor, s: Tensor, gens=None, return_raw: bool = False) -> Tensor:
@@ -99,8 +103,8 @@ class GDMDDPG:
         agent's own streams; evaluation passes separate ones so that it does not shift training)."""
         a = self._policy(self.actor, obs[:, None, :], gens)[:, 0, :]
         if explore and self.hp.exploration_noise:
-            eps = randn(self.gens, (self.act_dim,), self.dtype, self.device) * self.hp.noise_sigma
-            a = (a + eps.clamp(-self.hp.noise_clip, self.hp.noise_clip)).clamp(-1.0, 1.0)
+            eps = randn(self.gens, (self.act_dim,), self.dtype, self.device) * self.noise_sigma
+            a = self.actor.head.perturb(a, eps.clamp(-self.hp.noise_clip, self.hp.noise_clip))
         return a
 
     # -- learning ---------------------------------------------------------------------------------

@@ -94,12 +94,19 @@ class ActionHead:
     """How a deterministic actor's unbounded output u becomes an action in [-1, 1]^A (``HParams.actor_out``).
 
     ``"box"`` (the paper): tanh(u) for the MLP actor, clip(u, -1, 1) for the diffusion chain's x_0.
-    ``"structured"`` **(choice)**, for the ISAC layout (M, N, L): the beam entries as u_W / ||u_W||_2
-    (the direction, which is all the full-power decoding keeps; every entry in [-1, 1] and none at +-1
-    unless u_W is one-hot), the phases and the yaw wrapped, ((u + 1) mod 2) - 1, so that theta = pi (u + 1)
-    mod 2 pi and yaw = pi u are periodic with no bound to saturate against, and the speed as in "box".
-    Without a layout (None) it is "box". ``penalty(u)`` is mean((u - box(u))^2) over the entries that a
-    box bounds (tanh: u itself; clip: the excess beyond +-1), for ``HParams.action_l2``.
+    ``"structured"`` **(choice)**, for the ISAC layout (M, N, L):
+      * the beam entries as u_W / ||u_W||_2: the direction, which is all the full-power decoding keeps
+        (every entry in [-1, 1], none at +-1 unless u_W is one-hot);
+      * the phases wrapped, ((u + 1) mod 2) - 1, so that theta = pi (u + 1) mod 2 pi is periodic with
+        no bound to saturate against;
+      * the last two outputs are the UAV's velocity vector (u_x, u_y) in units of V_max: speed fraction
+        f = tanh(|u|) (MLP; min(|u|, 1) for the diffusion chain) and heading atan2(u_y, u_x), written
+        into the action's speed and yaw entries as a_v = 2 f - 1 and a_yaw = heading / pi. In velocity
+        coordinates hovering is the smooth point u = 0 (in (speed, yaw) it is a whole edge, where the
+        yaw has no effect and so no gradient) and a wall is a half-plane of velocities.
+    Without a layout (None) it is "box". ``penalty(u)`` (for ``HParams.action_l2``) is the mean square of
+    what a box throws away: "box" tanh: u itself; "box" clip: the excess beyond +-1; "structured": the
+    velocity's length beyond 2 (tanh) or 1 (clip).
     """
 
     def __init__(self, kind: str, squash: str, layout: tuple[int, int, int] | None):
@@ -114,21 +121,45 @@ class ActionHead:
     def _box(self, u: Tensor) -> Tensor:
         return torch.tanh(u) if self.squash == "tanh" else u.clamp(-1.0, 1.0)
 
+    @staticmethod
+    def _wrap(x: Tensor) -> Tensor:
+        return torch.remainder(x + 1.0, 2.0) - 1.0
+
+    @staticmethod
+    def _flight(f: Tensor, vx: Tensor, vy: Tensor) -> Tensor:
+        """(a_v, a_yaw) of speed fraction f (..., 1) and a velocity direction (vx, vy)."""
+        return torch.cat([2.0 * f - 1.0, torch.atan2(vy, vx) / math.pi], dim=-1)
+
     def __call__(self, u: Tensor) -> Tensor:
         if self.kind == "box":
             return self._box(u)
-        w, ph, v, yaw = u[..., : self.mn2], u[..., self.mn2: self.mn2 + self.L], u[..., -2:-1], u[..., -1:]
+        w, ph, vel = u[..., : self.mn2], u[..., self.mn2: self.mn2 + self.L], u[..., -2:]
         parts = []
         if self.mn2:
             parts.append(w / w.pow(2).sum(-1, keepdim=True).add(1e-12).sqrt())
-        wrap = lambda x: torch.remainder(x + 1.0, 2.0) - 1.0  # noqa: E731
-        parts += [wrap(ph), self._box(v), wrap(yaw)]
+        r = vel.pow(2).sum(-1, keepdim=True).sqrt()
+        f = torch.tanh(r) if self.squash == "tanh" else r.clamp(max=1.0)
+        parts += [self._wrap(ph), self._flight(f, vel[..., :1], vel[..., 1:])]
         return torch.cat(parts, dim=-1)
+
+    def perturb(self, a: Tensor, eps: Tensor) -> Tensor:
+        """a + eps back in [-1, 1]^A: clipped (Eq. 42). "structured" wraps the phases and perturbs the
+        velocity vector f (cos yaw, sin yaw) by eps_flight / 2 (a_v = 2 f - 1: the same scale), its length
+        clipped to 1."""
+        x = (a + eps).clamp(-1.0, 1.0)
+        if self.kind == "box":
+            return x
+        ph = self._wrap(a[..., self.mn2: self.mn2 + self.L] + eps[..., self.mn2: self.mn2 + self.L])
+        f, yaw = 0.5 * (a[..., -2:-1] + 1.0), math.pi * a[..., -1:]
+        vx, vy = f * torch.cos(yaw) + 0.5 * eps[..., -2:-1], f * torch.sin(yaw) + 0.5 * eps[..., -1:]
+        f2 = (vx.pow(2) + vy.pow(2)).sqrt().clamp(max=1.0)
+        return torch.cat([x[..., : self.mn2], ph, self._flight(f2, vx, vy)], dim=-1)
 
     def penalty(self, u: Tensor) -> Tensor:
         """(K,): mean over batch and bounded entries of the pre-squash penalty."""
         if self.kind == "structured":
-            u = u[..., -2:-1]
+            r = u[..., -2:].pow(2).sum(-1, keepdim=True).sqrt()
+            return (r - r.clamp(max=2.0 if self.squash == "tanh" else 1.0)).pow(2).mean((-1, -2))
         x = u if self.squash == "tanh" else u - u.clamp(-1.0, 1.0)
         return x.pow(2).mean((-1, -2))
 
@@ -199,10 +230,9 @@ class ActionFeatures:
     ``"decoded"`` **(choice)**: what the environment does with a (`moisac.mdp.decode_action`), less the
     constants: W / ||W||_F scaled by sqrt(M N) (the beam's direction; its length is thrown away by the
     full-power decoding), cos and sin of theta = pi (a + 1) (a phase is periodic: a = -1 and +1 are the
-    same phase), the speed entry as it is, and cos and sin of yaw = pi a. Size 2 M N + 2 L + 3.
-
-    ``flight(a)`` is the part that moves the UAV, [a_v, cos(pi a_yaw), sin(pi a_yaw)] (3), what the
-    flight head of `SplitCritic` sees. ``layout = (M, N, L)``; (0, 0, 0) for the flight-only hybrid's
+    same phase), and the UAV's velocity in units of V_max with its speed fraction f = (a_v + 1) / 2,
+    [f cos yaw, f sin yaw, f] (`flight`; hovering is one point, not an edge of yaw values). Size
+    2 M N + 2 L + 3. ``flight(a)`` is the part that moves the UAV, what the flight head of `SplitCritic` sees. ``layout = (M, N, L)``; (0, 0, 0) for the flight-only hybrid's
     (speed, yaw) action. Shapes: a (..., A) -> (..., dim).
     """
 
@@ -229,8 +259,9 @@ class ActionFeatures:
         return torch.cat(parts, dim=-1)
 
     def flight(self, a: Tensor) -> Tensor:
-        yaw = math.pi * a[..., -1:]
-        return torch.cat([a[..., -2:-1], torch.cos(yaw), torch.sin(yaw)], dim=-1)
+        """The velocity in units of V_max and the speed fraction: [f cos yaw, f sin yaw, f], f = (a_v + 1) / 2."""
+        f, yaw = 0.5 * (a[..., -2:-1] + 1.0), math.pi * a[..., -1:]
+        return torch.cat([f * torch.cos(yaw), f * torch.sin(yaw), f], dim=-1)
 
 
 class SplitCritic(nn.Module):
