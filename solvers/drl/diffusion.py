@@ -104,7 +104,8 @@ class StackedSchedule:
 
 
 def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, noise: Tensor,
-                  clip_denoised: bool = False, squash: bool = True, return_raw: bool = False) -> Tensor:
+                  clip_denoised: bool = False, squash: bool = True, return_raw: bool = False,
+                  clip_last: bool = True) -> Tensor:
     """Run the reverse process. ``eps(x_g, g)`` is the denoiser with the state bound in.
 
     ``noise`` (G, ..., A) holds standard normals: noise[0] is x_G, noise[j] (j = 1..G-1) is z of the
@@ -114,7 +115,9 @@ def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, nois
     way round, Eq. 38 then Eq. 37, but clips the estimate x^_0 to [-1, 1] in between (DDPM practice,
     as Diffusion-QL does): kappa = c0 clip(x^_0) + c1 x_g; without the clip both are one formula.
     ``squash=False`` uses the denoiser's eps as it is, without Eq. 39's tanh. ``return_raw`` returns
-    (x_0 clipped, x_0 before the final clip).
+    (x_0 clipped, x_0 before the final clip). ``clip_last=False`` leaves the last step's x_0 estimate
+    unclipped (with ``clip_denoised`` the last step's output is that estimate, since c_xg = 0 at g = 1),
+    for an action head that bounds x_0 itself (`nets.ActionHead` "structured").
     """
     G = schedule.G
     x = noise[0]
@@ -124,7 +127,9 @@ def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, nois
             e = torch.tanh(e)
         if clip_denoised:
             c_x0, c_xg, sqrt_abar, sqrt_1m_abar = schedule.posterior_coefficients(g)
-            x0 = ((x - sqrt_1m_abar * e) / sqrt_abar).clamp(-1.0, 1.0)  # Eq. 38, clipped
+            x0 = (x - sqrt_1m_abar * e) / sqrt_abar  # Eq. 38, clipped
+            if g > 1 or clip_last:
+                x0 = x0.clamp(-1.0, 1.0)
             x = c_x0 * x0 + c_xg * x  # Eq. 37
         else:
             inv_sqrt_alpha, c_eps, _ = schedule.step_coefficients(g)

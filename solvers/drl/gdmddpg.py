@@ -50,8 +50,10 @@ class DiffusionActor(torch.nn.Module):
 
     def forward(self, s: Tensor, noise: Tensor, return_raw: bool = False) -> Tensor:
         """s (K, B, S); noise (K, G, B, A) -> a (K, B, A) (and x_0 before the action head, if asked)."""
+        # A structured head bounds x_0 itself, so the last step's x_0 estimate is left unclipped.
         _, x0 = reverse_chain(lambda x, g: self.denoiser(x, g, s), self.schedule, noise.transpose(0, 1),
-                              clip_denoised=self.clip_denoised, squash=self.squash, return_raw=True)
+                              clip_denoised=self.clip_denoised, squash=self.squash, return_raw=True,
+                              clip_last=self.head.kind == "box")
         a = self.head(x0)
         return (a, x0) if return_raw else a
 

@@ -57,7 +57,7 @@ def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon
     for name, knowledge in [("random", "full"), ("ao-hover", "los"), *[(m, "full") for m in methods]]:
         t0 = time.perf_counter()
         job = api.Job(method=name, scenarios=(sc,) * len(seed_list), seeds=seed_list,
-                      episodes=episodes if api.family(name) == "drl" else 0, hp=dict(hp or {}),
+                      episodes=episodes if api.family(name) == "drl" and name != "random" else 1, hp=dict(hp or {}),
                       eval_episodes=eval_episodes, knowledge=knowledge, device=device)
         res = api.run(job, root / name, progress=True)
         sat = None

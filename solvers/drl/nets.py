@@ -100,13 +100,14 @@ class ActionHead:
       * the phases wrapped, ((u + 1) mod 2) - 1, so that theta = pi (u + 1) mod 2 pi is periodic with
         no bound to saturate against;
       * the last two outputs are the UAV's velocity vector (u_x, u_y) in units of V_max: speed fraction
-        f = tanh(|u|) (MLP; min(|u|, 1) for the diffusion chain) and heading atan2(u_y, u_x), written
+        f = tanh(|u|) and heading atan2(u_y, u_x), written
         into the action's speed and yaw entries as a_v = 2 f - 1 and a_yaw = heading / pi. In velocity
         coordinates hovering is the smooth point u = 0 (in (speed, yaw) it is a whole edge, where the
         yaw has no effect and so no gradient) and a wall is a half-plane of velocities.
     Without a layout (None) it is "box". ``penalty(u)`` (for ``HParams.action_l2``) is the mean square of
     what a box throws away: "box" tanh: u itself; "box" clip: the excess beyond +-1; "structured": the
-    velocity's length beyond 2 (tanh) or 1 (clip).
+    velocity's length beyond 2. The diffusion actor with a structured head leaves its last x_0
+    estimate unclipped (`diffusion.reverse_chain`'s ``clip_last``): this head bounds it.
     """
 
     def __init__(self, kind: str, squash: str, layout: tuple[int, int, int] | None):
@@ -137,8 +138,7 @@ class ActionHead:
         parts = []
         if self.mn2:
             parts.append(w / w.pow(2).sum(-1, keepdim=True).add(1e-12).sqrt())
-        r = vel.pow(2).sum(-1, keepdim=True).sqrt()
-        f = torch.tanh(r) if self.squash == "tanh" else r.clamp(max=1.0)
+        f = torch.tanh(vel.pow(2).sum(-1, keepdim=True).sqrt())
         parts += [self._wrap(ph), self._flight(f, vel[..., :1], vel[..., 1:])]
         return torch.cat(parts, dim=-1)
 
@@ -159,7 +159,7 @@ class ActionHead:
         """(K,): mean over batch and bounded entries of the pre-squash penalty."""
         if self.kind == "structured":
             r = u[..., -2:].pow(2).sum(-1, keepdim=True).sqrt()
-            return (r - r.clamp(max=2.0 if self.squash == "tanh" else 1.0)).pow(2).mean((-1, -2))
+            return (r - r.clamp(max=2.0)).pow(2).mean((-1, -2))
         x = u if self.squash == "tanh" else u - u.clamp(-1.0, 1.0)
         return x.pow(2).mean((-1, -2))
 
