@@ -5,7 +5,8 @@ evaluation episodes. Behaviour, not wall-clock: nothing here times anything.
 
 The reduced task keeps what made the full one hard (the start on the corner (0, 300), where most moves
 leave the area and cost PV = 50; the beam as a 2 M N-entry direction; the IRS phases) and shrinks its
-size: M = 4 antennas, one user, a 2 x 2 IRS, T = 10 slots.
+size: M = 8 antennas, one user, a 2 x 2 IRS, T = 10 slots. Measured when written (3 seeds): random
+0.83-0.90 bit/s/Hz; ddpg 2.07-2.33 after 3000 slots; sac 1.96-2.25 and gdmddpg 1.99-2.37 after 5000.
 """
 
 import numpy as np
@@ -14,9 +15,9 @@ import torch
 
 from solvers.drl.train import make_spec, train
 
-REDUCED_SC = {"horizon.slots": 10, "users.positions": [[180, 190, 0]], "irs.lx": 2, "irs.ly": 2}
+REDUCED_SC = {"horizon.slots": 10, "bs.antennas": 8, "users.positions": [[180, 190, 0]], "irs.lx": 2, "irs.ly": 2}
 REDUCED_HP = {"hidden": 64, "batch_size": 64, "learning_starts": 300, "buffer_size": 20000, "f_min": 500}
-EPISODES = 300  # 3000 training slots per agent
+EPISODES = 500  # 5000 training slots per agent
 SEEDS = [0, 1, 2]
 
 

@@ -70,9 +70,10 @@ class HParams:
     # Weight of a penalty action_l2 * mean(u^2) on the actor's pre-squash output u where a box bounds
     # it (the MLP actor's pre-tanh values, the diffusion chain's excess beyond +-1); 0 is the paper.
     action_l2: float = 0.0
-    # The diffusion actor's output nonlinearity on eps: "tanh" (the paper's Eq. 39) or "none"
-    # (GDMOPT and Diffusion-QL predict eps unsquashed; x_0 is still clipped).
-    eps_squash: Literal["tanh", "none"] = "tanh"
+    # (choice) the diffusion actor's nonlinearity on the predicted eps: "tanh" is the paper's Eq. 39;
+    # "none" as GDMOPT and Diffusion-QL (a bounded eps cannot cancel the chain's noise, so the actor
+    # stays noisy and saturates; x_0 is still clipped inside the chain with clip_denoised).
+    eps_squash: Literal["tanh", "none"] = "none"
 
     def with_overrides(self, d: Mapping[str, Any], prefix: str = "hp") -> "HParams":
         hints = typing.get_type_hints(HParams)
