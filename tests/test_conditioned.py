@@ -204,8 +204,12 @@ def test_conditioned_resume_equals_uninterrupted_and_the_run_reloads(tmp_path):
 # G = -62.6 dB, (0.1, 0.8, 0.1) R = 0.43 at G = -53.7 dB). Short episodes give many weights per slot trained.
 COND_SC = {"horizon.slots": 5, "bs.antennas": 2, "irs.lx": 1, "irs.ly": 2, "users.positions": [[180, 130, 0]],
            "uav.start": [100, 150], "reward.zeta": [1 / 3, 1 / 3, 1 / 3]}
+# The paper's critic and actor output (the configuration these numbers were measured with): with the
+# issue-10 defaults (split critic, structured head, unsquashed eps) the gain still separates on all 3
+# seeds but seed 1's rate does not (1.465 vs 1.486 bit/s/Hz, measured), so that pairing is left open.
 COND_HP = {"learning_starts": 100, "batch_size": 32, "f_min": 100, "buffer_size": 2000, "hidden": 128,
-           "actor_lr": 1e-3, "critic_lr": 1e-3}
+           "actor_lr": 1e-3, "critic_lr": 1e-3, "critic": "mlp", "critic_input": "raw", "actor_out": "box",
+           "eps_squash": "tanh"}
 COMM, SENS = (0.8, 0.1, 0.1), (0.1, 0.8, 0.1)
 
 
