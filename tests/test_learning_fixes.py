@@ -178,3 +178,17 @@ def test_n_step_returns_by_hand():
     assert b.discount is not None and b1.discount is None and torch.equal(b.idx, b1.idx)
     # The bootstrap state is the next state of the last step taken: t_last + 1.
     assert buf.next_obs[0, last[0], 0].tolist() == [3, 6, 10, 10, 10]
+
+
+def test_bench_learn_prints_one_line_per_method(capsys):
+    """`python -m moisac.bench learn` on a tiny budget: the documented line for random, ao-hover (LoS), ddpg."""
+    import re
+
+    from moisac.bench import main
+
+    assert main(["learn", "--methods", "ddpg", "--seeds", "1", "--slots", "40", "--horizon", "4",
+                 "--eval-episodes", "1", "--hp", "hidden=8", "--hp", "learning_starts=8", "--hp", "batch_size=4"]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "rate=" in ln]
+    pat = r"^(\S+) rate=[-0-9.]+ gain_db=[-0-9.]+ energy=[0-9.]+ penalties=[0-9.]+ saturated=(n/a|[0-9.]+) return=[-0-9.]+$"
+    assert [re.match(pat, ln).group(1) for ln in lines] == ["random", "ao-hover(los)", "ddpg"]
+    assert re.match(pat, lines[2]).group(2) != "n/a"

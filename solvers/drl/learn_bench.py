@@ -30,11 +30,11 @@ __all__ = ["run", "CONVERGE_SLOTS"]
 CONVERGE_SLOTS = 200_000  # the converge profile: training slots per agent (issue 10)
 
 
-def _line(name: str, rows: list[dict], saturated: float | None, extra: str = "") -> str:
+def _line(name: str, rows: list[dict], saturated: float | None) -> str:
     m = {k: float(np.mean([r[k] for r in rows])) for k in ("rate", "gain_db", "energy", "penalties", "return")}
     sat = "n/a" if saturated is None else f"{saturated:.3f}"
     return (f"{name} rate={m['rate']:.3f} gain_db={m['gain_db']:.2f} energy={m['energy']:.2f} "
-            f"penalties={m['penalties']:.2f} saturated={sat} return={m['return']:.1f}{extra}")
+            f"penalties={m['penalties']:.2f} saturated={sat} return={m['return']:.1f}")
 
 
 def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon: int = 100,
@@ -65,7 +65,8 @@ def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon
             spec, agent = load_agent(root / name, device=device)
             sat = action_stats(spec, agent, episodes=1)["saturated"]
         label = "ao-hover(los)" if name == "ao-hover" else name
-        line = _line(label, res["eval"], sat, f" wall_s={time.perf_counter() - t0:.0f}")
+        line = _line(label, res["eval"], sat)
         print(line, flush=True)
+        print(f"  ({label}: {time.perf_counter() - t0:.0f} s wall-clock)", flush=True)
         lines.append(line)
     return lines
