@@ -187,6 +187,9 @@ def test_batched_K3_equals_three_single_agent_buffers(scheme):
         for k, s in enumerate(singles):
             bk = s.sample(32, [g_single[k]], u=u, U=U, progress=rnd / 4)
             for name, x, y in zip(Batch._fields, b, bk):
+                if x is None:  # the discount of a one-step batch
+                    assert y is None, name
+                    continue
                 assert torch.equal(x[k], y[0]), (scheme, rnd, k, name)
         td = torch.as_tensor(rng.normal(size=(K, 32)), dtype=torch.float32)
         big.update_priorities(b.idx, td)
@@ -227,7 +230,7 @@ def test_state_dict_round_trip(scheme):
     for u in (1, 2, 3):
         x, y = a.sample(32, ga, u=u, U=3, progress=0.3), b.sample(32, gb, u=u, U=3, progress=0.3)
         for xf, yf in zip(x, y):
-            assert torch.equal(xf, yf)
+            assert (xf is None and yf is None) or torch.equal(xf, yf)
     # a later add goes to the same slot with the same (restored) max priority
     fill(a, 1, t0=55)
     fill(b, 1, t0=55)
