@@ -9,14 +9,16 @@ against random and ao-hover with LoS knowledge; `solvers.drl.learn_bench`),
 ``pendulum`` (the DRL agents on Gymnasium's Pendulum-v1, a sanity check; `solvers.drl.sanity`) and
 ``sac-vs-sb3`` (this project's SAC against Stable-Baselines3's on the same budget; `solvers.drl.sb3_compare`).
 
-* ``physics``: slot evaluations per second of the batched physics at the paper's sizes
-  (M = 4, N = 3, L = 16, ``Scenario()``). One slot evaluation is ``channels`` (with its random NLoS
-  draw) + ``composite_channel`` + ``sum_rate`` + ``beampattern_gain`` for a random UAV position, a
-  random full-power W (||W||_F^2 = P_max) and random phases theta. It times, in the same run and on the
-  same inputs: the fused batched kernel ``slot_objectives`` (with its default threads and with one),
-  the batched composition of the public functions, and a per-slot Python loop over the public
-  functions, one slot per call (the baseline); it checks that all of them give the same numbers.
-  Rates are slots per second including the random NLoS draw; the machine's load average is printed
+* ``physics``: the environment's own step, ``BatchMDP.step`` (decode, move, draws, the fused slot
+  evaluation, reward, observation), with K = 1 and with many copies (``--copies``, default 256, the
+  vector environment's setting: generators drawing ahead), side by side with the physics it runs at
+  the paper's sizes (M = 4, N = 3, L = 16, ``Scenario()``, T = 100): the fused batched evaluation
+  ``slot_objectives`` (`physics.SlotEvaluator`, what the step calls) on a big batch, the batched
+  composition of the public functions ``channels`` (with its random NLoS draw) + ``composite_channel``
+  + ``sum_rate`` + ``beampattern_gain``, and a per-slot Python loop over the public functions (the
+  baseline), for random UAV positions, full-power W and phases. It first checks that they give the same
+  numbers and that one env step equals the public functions composed on its slot. Rates are slots per
+  second (an env step of K copies is K slots), with microseconds per call; the load average is printed
   because other processes change them a lot on a shared machine.
 """
 
@@ -73,23 +75,59 @@ def _physics_inputs(sc, B: int, seed: int):
     return q_r, W, theta
 
 
+def _env_step_rates(sc, K: int, reps: int, seed: int) -> list[float]:
+    """Slots per second of `BatchMDP.step` with K copies, as the vector environment runs it (its
+    generators drawing ahead), one episode of T random actions per repetition (resets not timed)."""
+    from .mdp import BatchMDP
+
+    m = BatchMDP([sc] * K, draw_ahead=True)
+    m.set_rngs([np.random.default_rng(seed + k) for k in range(K)])
+    acts = np.random.default_rng(seed).uniform(-1.0, 1.0, (sc.horizon.slots, K, sc.action_dim))
+    out = []
+    for _ in range(reps):
+        m.reset()
+        t0 = time.perf_counter()
+        for a in acts:
+            m.step(a)
+        out.append(K * len(acts) / (time.perf_counter() - t0))
+    return out
+
+
+def _env_step_check(ph, sc, K: int, seed: int) -> float:
+    """Max relative difference of one `BatchMDP.step`'s (R^U, G) against the public functions composed
+    on the same slot (positions, users, NLoS draw read ahead with `BatchMDP.peek_draws`, decoded action)."""
+    from .mdp import BatchMDP, decode_action
+
+    m = BatchMDP([sc] * K, draw_ahead=True)
+    m.set_rngs([np.random.default_rng(seed + k) for k in range(K)])
+    m.reset()
+    a = np.random.default_rng(seed).uniform(-1.0, 1.0, (K, sc.action_dim))
+    peeks = [m.peek_draws(k) for k in range(K)]
+    info = m.step(a).info
+    W, theta, _, _ = decode_action(a, sc.M, sc.N, sc.L, m.p_max, m.v_max)
+    ch = ph.channels(m.link, info["position"], None, q_u=np.stack([p["q_u"][0] for p in peeks]), q_g=m.q_g,
+                     nlos=np.stack([p["nlos"][0] for p in peeks]))
+    H = ph.composite_channel(ch.h_bu, ch.h_ru, theta, ch.H_br)
+    rate, gain = ph.sum_rate(H, W, m.noise), ph.beampattern_gain(ch.b, theta, ch.H_br, W)
+    return max(float(np.max(np.abs(info["rate"] - rate) / rate)), float(np.max(np.abs(info["gain"] - gain) / gain)))
+
+
 def _cmd_physics(args: argparse.Namespace) -> int:
     from . import physics as ph
     from .scenario import Scenario
 
     sc = Scenario()
     noise = sc.channel.noise_power
-    B, n_loop, reps = args.batch, args.loop, args.repeat
-    if B < 1 or n_loop < 1 or reps < 1:
-        print("moisac.bench physics: --batch, --loop and --repeat must be >= 1", file=sys.stderr)
+    B, n_loop, reps, K_big = args.batch, args.loop, args.repeat, args.copies
+    if B < 1 or n_loop < 1 or reps < 1 or K_big < 1:
+        print("moisac.bench physics: --batch, --loop, --repeat and --copies must be >= 1", file=sys.stderr)
         return 2
     t_start = time.perf_counter()
     q_r, W, theta = _physics_inputs(sc, B, args.seed)
     usable, total = _cores()
-    threads = args.threads
 
-    def fused(rng, threads=threads):
-        return ph.slot_objectives(sc, q_r, rng, theta, W, noise, threads=threads)
+    def fused(rng):
+        return ph.slot_objectives(sc, q_r, rng, theta, W, noise)
 
     def composed(rng):
         ch = ph.channels(sc, q_r, rng)
@@ -113,37 +151,38 @@ def _cmd_physics(args: argparse.Namespace) -> int:
             out.append(n / (time.perf_counter() - t0))
         return out
 
-    print(f"moisac.bench physics: M={sc.M} N={sc.N} L={sc.L}, batch {B} slots, loop {n_loop} slots, "
-          f"{reps} repetitions (rates: best / median)")
+    print(f"moisac.bench physics: M={sc.M} N={sc.N} L={sc.L}, T={sc.horizon.slots}; env step with K = 1 and "
+          f"K = {K_big} copies, batch {B} slots, loop {n_loop} slots, {reps} repetitions (best / median)")
     print(f"machine: {usable} usable of {total} cores ({platform.machine()}, {platform.processor() or 'cpu'}), "
-          f"Python {platform.python_version()}, numpy {np.__version__}; "
-          f"load average {_loadavg()}")
+          f"Python {platform.python_version()}, numpy {np.__version__}, OMP_NUM_THREADS="
+          f"{os.environ.get('OMP_NUM_THREADS', 'unset')}; load average {_loadavg()}")
 
-    # Same numbers from all three (the same seed gives the same NLoS draws slot by slot).
+    # Same numbers: the fused evaluator (slot_objectives, the env's path) == composed == loop (the same
+    # seed gives the same NLoS draws slot by slot), and one env step == the public functions.
     n_chk = min(n_loop, B)
     r_f, g_f = fused(np.random.default_rng(args.seed + 1))
     r_c, g_c = composed(np.random.default_rng(args.seed + 1))
     r_l, g_l = loop(np.random.default_rng(args.seed + 1), n_chk)
     err = max(float(np.max(np.abs(a - b) / np.abs(b))) for a, b in
               ((r_f, r_c), (g_f, g_c), (r_f[:n_chk], r_l), (g_f[:n_chk], g_l)))
-    print(f"check: fused == composed == loop, max relative difference {err:.1e}"
-          + ("" if err < 1e-10 else "  <-- MISMATCH"))
+    err_env = _env_step_check(ph, sc, min(K_big, 64), args.seed)
+    print(f"check: fused == composed == loop, max relative difference {err:.1e}; env step == public "
+          f"functions {err_env:.1e}" + ("" if max(err, err_env) < 1e-10 else "  <-- MISMATCH"))
 
-    nthreads = threads if threads is not None else ph._CPUS
-    rows = []
-    rows.append((f"fused batched, {nthreads} thread{'s' * (nthreads != 1)} (slot_objectives)",
-                 timed(lambda: fused(np.random.default_rng(1)), B)))
-    if nthreads != 1:
-        rows.append(("fused batched, 1 thread", timed(lambda: fused(np.random.default_rng(1), 1), B)))
+    rows = [(f"env step, K = 1 (BatchMDP.step)", _env_step_rates(sc, 1, reps, args.seed), 1),
+            (f"env step, K = {K_big} (BatchMDP.step)", _env_step_rates(sc, K_big, reps, args.seed), K_big),
+            ("fused batched (slot_objectives)", timed(lambda: fused(np.random.default_rng(1)), B), B)]
     if not args.no_composed:
-        rows.append(("composed batched (public functions)",
-                     timed(lambda: composed(np.random.default_rng(1)), B)))
-    rows.append(("per-slot loop (public functions)", timed(lambda: loop(np.random.default_rng(1), n_loop), n_loop)))
+        rows.append(("composed batched (public functions)", timed(lambda: composed(np.random.default_rng(1)), B), B))
+    rows.append(("per-slot loop (public functions)", timed(lambda: loop(np.random.default_rng(1), n_loop), n_loop), 1))
     loop_best, loop_med = _best_median(rows[-1][1])
-    print(f"{'':46}{'best slots/s':>14}{'median slots/s':>16}{'x loop (best)':>15}{'x loop (median)':>17}")
-    for name, rates in rows:
+    print(f"{'':40}{'best slots/s':>14}{'median slots/s':>16}{'us/call (best)':>16}{'x loop (best)':>15}"
+          f"{'x loop (median)':>17}")
+    for name, rates, per_call in rows:
         best, med = _best_median(rates)
-        print(f"{name:46}{best:14,.0f}{med:16,.0f}{best / loop_best:15,.1f}{med / loop_med:17,.1f}")
+        print(f"{name:40}{best:14,.0f}{med:16,.0f}{per_call / best * 1e6:16,.1f}{best / loop_best:15,.1f}"
+              f"{med / loop_med:17,.1f}")
+    print("(us/call: per env step, per batched call, per slot of the loop)")
     print(f"total {time.perf_counter() - t_start:.1f} s")
     return 0
 
@@ -154,12 +193,13 @@ def _cmd_physics(args: argparse.Namespace) -> int:
 
 
 def _add_physics(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("physics", help="slot evaluations per second of the batched physics vs a per-slot loop",
+    p = sub.add_parser("physics", help="the environment's step (K = 1 and many copies) and the batched physics "
+                                       "vs a per-slot loop",
                        description=__doc__.split("* ``physics``: ")[1].split("\n\n")[0].replace("\n  ", " "))
+    p.add_argument("--copies", type=int, default=256, help="copies K of the larger env-step batch (default 256)")
     p.add_argument("--batch", type=int, default=100_000, help="slots per batched call (default 100000)")
     p.add_argument("--loop", type=int, default=2_000, help="slots of the per-slot loop (default 2000)")
     p.add_argument("--repeat", type=int, default=5, help="timed repetitions of each (default 5)")
-    p.add_argument("--threads", type=int, default=None, help="threads of the fused kernel (default: usable cores)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random inputs (default 0)")
     p.add_argument("--no-composed", action="store_true", help="skip the batched composition of the public functions")
     p.set_defaults(func=_cmd_physics)
@@ -170,18 +210,18 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--method", default="gdmddpg", choices=["gdmddpg", "ddpg", "sac"])
     t.add_argument("--K", type=int, nargs="+", default=[1, 4, 16], help="agent counts (default 1 4 16)")
     t.add_argument("--seconds", type=float, default=2.0, help="timed seconds per measurement (default 2)")
-    t.set_defaults(func=lambda a: _call("solvers.drl.bench", "run", a.method, tuple(a.K), a.seconds))
+    t.set_defaults(func=lambda a: _call("train", a.method, tuple(a.K), a.seconds))
     pc = sub.add_parser("paper-cost", help="cost of one paper-profile training run (4500 episodes of T = 100)")
     pc.add_argument("--methods", nargs="+", default=["gdmddpg", "ddpg", "sac"])
     pc.add_argument("--K", type=int, nargs="+", default=[1, 4])
     pc.add_argument("--episodes", type=int, default=2, help="measured episodes (default 2)")
-    pc.set_defaults(func=lambda a: _call("solvers.drl.bench", "paper_cost", tuple(a.methods), tuple(a.K), a.episodes))
+    pc.set_defaults(func=lambda a: _call("paper-cost", tuple(a.methods), tuple(a.K), a.episodes))
     c = sub.add_parser("convex", help="per-slot convex solvers: ms per slot, cached vs fresh cvxpy problems")
-    c.set_defaults(func=lambda a: _call("solvers.convex.bench", "run"))
+    c.set_defaults(func=lambda a: _call("convex"))
     p = sub.add_parser("pendulum", help="sanity check: the DRL agents on Gymnasium's Pendulum-v1")
     p.add_argument("--steps", type=int, default=12_000)
     p.add_argument("--methods", nargs="+", default=["ddpg", "sac", "gdm-ddpg+np"])
-    p.set_defaults(func=lambda a: _call("solvers.drl.sanity", "run", tuple(a.methods), a.steps))
+    p.set_defaults(func=lambda a: _call("pendulum", tuple(a.methods), a.steps))
     lr = sub.add_parser("learn", help="do the DRL agents learn? rate, G, energy, penalties, saturation, return "
                                       "against random and ao-hover (LoS), side by side")
     lr.add_argument("--methods", default="ddpg,sac,gdmddpg", help="comma-separated DRL methods (default ddpg,sac,gdmddpg)")
@@ -197,25 +237,25 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--episodes", type=int, default=60, help="training episodes per seed (default 60)")
     s.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     s.add_argument("--slots", type=int, default=100, help="horizon T (default 100, the paper's)")
-    s.set_defaults(func=lambda a: _call("solvers.drl.sb3_compare", "run", a.episodes, tuple(a.seeds),
+    s.set_defaults(func=lambda a: _call("sac-vs-sb3", a.episodes, tuple(a.seeds),
                                         {"horizon.slots": a.slots}))
 
 
 def _cmd_learn(args: argparse.Namespace) -> int:
-    from solvers.drl.learn_bench import CONVERGE_SLOTS, run
-
     from .cli import parse_overrides
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    run(methods, args.seeds, args.slots or CONVERGE_SLOTS, args.horizon, args.eval_episodes,
-        parse_overrides(args.hp), args.out)
+    budget = {"slots": args.slots} if args.slots else {}  # default: the converge profile's
+    _call("learn", methods, args.seeds, horizon=args.horizon, eval_episodes=args.eval_episodes,
+          hp=parse_overrides(args.hp), out=args.out, **budget)
     return 0
 
 
-def _call(module: str, fn: str, *args) -> int:
-    import importlib
+def _call(name: str, *args, **kw) -> int:
+    """Run the solver benchmark `name` (`solvers.api.benchmark`: the solvers are reached through the api)."""
+    from solvers import api
 
-    getattr(importlib.import_module(module), fn)(*args)
+    api.benchmark(name)(*args, **kw)
     return 0
 
 

@@ -40,13 +40,13 @@ def _scenario(args: argparse.Namespace) -> Scenario:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     """One episode of the random and the sensing-optimal policy, with the slot-average metrics."""
-    from solvers.heuristic import RandomPolicy, SensingOptimalPolicy
+    from solvers import api
 
     from .vec import BatchedIRSISACEnv
 
     sc = _scenario(args)
     seeds = list(range(args.seed, args.seed + args.episodes))
-    policies = {"random": RandomPolicy(sc, seed=args.seed), "sensing-optimal": SensingOptimalPolicy([sc] * len(seeds))}
+    policies = {m: api.policy(m, [sc] * len(seeds), seed=args.seed) for m in ("random", "sensing-optimal")}
     print(f"moisac demo: M={sc.M} antennas, N={sc.N} users, L={sc.L} IRS elements, P_max={sc.bs.power_dbm:g} dBm, "
           f"T={sc.horizon.slots} slots, {len(seeds)} episode(s) per policy (seeds {seeds[0]}..{seeds[-1]})")
     header = f"{'policy':<16}{'return':>10}{'rate bit/s/Hz':>15}{'G dB':>9}{'energy J/slot':>15}{'penalties':>11}  final UAV position"
@@ -72,13 +72,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
     """Train K agents of one method (K = --seeds, seeds --seed .. --seed+K-1) as one batched job.
 
     Writes spec.json, episodes.csv, eval.csv and checkpoint.pt into --out; run the same command again
-    to resume a killed job from its last checkpoint."""
-    from solvers import api
-    from solvers.drl.train import CheckpointError, TrainingDiverged, make_spec, train
+    to resume a killed job from its last checkpoint. A method that does not train (the per-slot convex
+    baselines, the closed form, the NSGA reference) runs its evaluation episodes instead: spec.json,
+    eval.csv (and front.csv for a reference method)."""
+    from pathlib import Path
 
-    if args.algo not in api.METHODS:
-        raise ConfigError("--algo", args.algo, f"one of {list(api.METHODS)}")
-    if api.family(args.algo) != "drl":
+    from solvers import api
+
+    if args.algo not in api.REGISTRY:
+        raise ConfigError("--algo", args.algo, f"one of {list(api.REGISTRY)}")
+    m = api.method(args.algo)
+    if not m.trains:
         return _run_baseline(args)
     if args.episodes < 1:
         raise ConfigError("--episodes", args.episodes, "an integer >= 1")
@@ -90,20 +94,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         if not torch.cuda.is_available():
             raise ConfigError("--device", device, "a device this machine has (torch sees no CUDA device)")
-    spec = make_spec(args.algo, args.episodes, list(range(args.seed, args.seed + args.seeds)),
-                     scenario_overrides=parse_overrides(args.set or []), hp_overrides=parse_overrides(args.hp or []),
-                     eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                     checkpoint_every=args.checkpoint_every, device=device, dtype=args.dtype)
+    sc = Scenario().with_overrides({**m.scenario, **parse_overrides(args.set or [])})
+    seeds = tuple(range(args.seed, args.seed + args.seeds))
+    job = api.Job(args.algo, (sc,) * len(seeds), seeds, episodes=args.episodes, hp=parse_overrides(args.hp or []),
+                  eval_episodes=args.eval_episodes, eval_every=args.eval_every, device=device,
+                  checkpoint_every=args.checkpoint_every, dtype=args.dtype, resume=not args.no_resume)
     try:
-        res = train(spec, args.out, progress=not args.quiet, resume=not args.no_resume)
-    except CheckpointError as e:
+        res = api.run(job, args.out, progress=not args.quiet)
+    except api.CheckpointError as e:
         print(f"moisac: error: {e}", file=sys.stderr)
         return 2
-    except TrainingDiverged as e:
+    except api.TrainingDiverged as e:
         print(f"moisac: training stopped: {e}", file=sys.stderr)
         return 1
-    last = [r for r in res["eval"] if r["episode"] == max(x["episode"] for x in res["eval"])]
-    _print_eval(args.algo, f"{args.episodes} training episodes", spec.K, res["out"], last)
+    _print_eval(args.algo, f"{args.episodes} training episodes", len(seeds), str(Path(args.out)), res.eval)
     return 0
 
 
@@ -114,16 +118,15 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     (solvers/drl/diagnose.py explains every number)."""
     import json
 
-    from solvers.drl.diagnose import diagnose, format_report
-    from solvers.drl.train import CheckpointError, load_agent
+    from solvers import api
 
     from .atomic import atomic_write
 
     if args.episodes < 1:
         raise ConfigError("--episodes", args.episodes, "an integer >= 1")
     try:
-        spec, agent = load_agent(args.run_dir, device=args.device)
-    except CheckpointError as e:
+        spec, agent = api.load_run(args.run_dir, device=args.device)
+    except api.CheckpointError as e:
         print(f"moisac: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     except (KeyError, TypeError, ValueError, RuntimeError) as e:  # a checkpoint that does not fit its spec.json
@@ -131,12 +134,12 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
         print(f"moisac: error: {args.run_dir}: checkpoint does not match its spec.json ({type(e).__name__}: "
               f"{msg[:300]})", file=sys.stderr)
         return 2
-    if agent is None:
+    if agent is None or not api.method(spec.method).learns:
         print(f"moisac: error: {args.run_dir}: method {spec.method!r} has no networks: nothing to diagnose",
               file=sys.stderr)
         return 2
-    d = {"run_dir": str(args.run_dir), **diagnose(spec, agent, episodes=args.episodes)}
-    print(format_report(d))
+    d = {"run_dir": str(args.run_dir), **api.diagnose(spec, agent, episodes=args.episodes)}
+    print(api.format_diagnosis(d))
     if args.json:
         atomic_write(args.json, json.dumps(d, indent=1, allow_nan=False).encode())
         print(f"-> {args.json}")
@@ -149,30 +152,46 @@ def _run_baseline(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from solvers import api
-    from solvers.drl.train import EVAL_FIELDS, _write_csv
 
     from .atomic import atomic_write
 
-    sc = _scenario(args)
+    m = api.method(args.algo)
+    sc = Scenario().with_overrides({**m.scenario, **parse_overrides(args.set or [])})
     if args.hp:
         raise ConfigError("--hp", args.hp, f"no hyperparameters: {args.algo} does not learn")
     seeds = tuple(range(args.seed, args.seed + args.seeds))
-    job = api.Job(args.algo, (sc,) * len(seeds), seeds, eval_episodes=args.eval_episodes, knowledge=args.knowledge)
+    # the method's options at their defaults (its own settings and the run's: an NSGA search's knowledge)
+    hp = (m.options.resolve({**m.settings, **{k: getattr(args, k) for k in m.options.from_run}})
+          if m.options is not None else {})
+    job = api.Job(args.algo, (sc,) * len(seeds), seeds, hp=hp, eval_episodes=args.eval_episodes, knowledge=args.knowledge)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = api.run(job, out, progress=not args.quiet)
     spec = {"method": args.algo, "seeds": list(seeds), "eval_episodes": args.eval_episodes,
             "knowledge": args.knowledge, "scenario": sc.to_dict()}
     atomic_write(out / "spec.json", lambda f: f.write(json.dumps(spec, indent=1).encode()))
-    _write_csv(out / "eval.csv", EVAL_FIELDS, res["eval"])
-    if res.get("fronts"):  # a reference method (NSGA): every seed's front, the eval rows are its picks
+    _write_csv(out / "eval.csv", api.EVAL_FIELDS, res.eval)
+    if res.fronts is not None:  # a reference method (NSGA): every seed's front, the eval rows are its picks
         rows = [{"seed": s, "rate": f[0], "gain_db": f[1], "energy": f[2]}
-                for s, F in zip(seeds, res["fronts"]) for f in F]
+                for s, F in zip(seeds, res.fronts) for f in F]
         _write_csv(out / "front.csv", ["seed", "rate", "gain_db", "energy"], rows)
         print(f"{args.algo}: {len(rows)} front points -> {out / 'front.csv'}")
     _print_eval(args.algo, f"{args.eval_episodes} evaluation episode(s) ({args.knowledge} channel knowledge)",
-                len(seeds), str(out), res["eval"])
+                len(seeds), str(out), res.eval)
     return 0
+
+
+def _write_csv(path, fields: Sequence[str], rows: list[dict]) -> None:
+    import csv
+    import io
+
+    from .atomic import atomic_write
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(fields))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write(path, lambda f: f.write(buf.getvalue().encode()))
 
 
 def _print_eval(method: str, what: str, K: int, out: str, rows: list[dict]) -> None:
@@ -183,9 +202,43 @@ def _print_eval(method: str, what: str, K: int, out: str, rows: list[dict]) -> N
               f"{r['penalties']:>11.1f}")
 
 
+def _method_names() -> list[str]:
+    from solvers import api
+
+    return list(api.REGISTRY)
+
+
+def _train_epilog() -> str:
+    from solvers import api
+
+    return (f"methods (solvers.api.REGISTRY):\n{api.describe_methods()}\n\n"
+            f"hyperparameters of the DRL methods (--hp NAME=VALUE):\n{api.hp_help()}")
+
+
+class _ListHP(argparse.Action):
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from solvers import api
+
+        print(api.hp_help())
+        parser.exit(0)
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose epilog may be built when the help is shown (``epilog_fn``)."""
+
+    def format_help(self) -> str:
+        fn = getattr(self, "epilog_fn", None)
+        if fn is not None:
+            self.epilog = fn()
+        return super().format_help()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="moisac", description="Multi-objective low-altitude IRS-assisted ISAC toolkit.")
-    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB", parser_class=_Parser)
     d = sub.add_parser("demo", help="one episode of a random and a sensing-optimal policy, metrics printed",
                        description=_cmd_demo.__doc__)
     d.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
@@ -195,13 +248,15 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_demo)
 
     t = sub.add_parser("train", help="train a DRL method, or run a baseline's evaluation episodes",
-                       description=_cmd_train.__doc__)
+                       description=_cmd_train.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.epilog_fn = _train_epilog  # built when the help is shown (the hyperparameters import torch)
     t.add_argument("--algo", required=True, metavar="METHOD",
-                   help="DRL: ddpg | sac | gdm-ddpg | gdm-ddpg+np | gdmddpg | comm-only | sens-only | random; "
-                        "per-slot convex baselines (no training, evaluation episodes only): ao-hover | ao-greedy; "
-                        "closed form: sensing-optimal")
+                   help="one of the methods listed below: " + " | ".join(_method_names()))
+    t.add_argument("--list-hp", action=_ListHP, help="list every DRL hyperparameter (--hp NAME=VALUE) with its type, "
+                                                      "default and meaning, and exit")
     t.add_argument("--knowledge", default="full", choices=["full", "los"],
-                   help="convex baselines: solve on the slot's full channel or on its LoS part only (default full)")
+                   help="per-slot convex baselines and NSGA: solve on the slot's full channel or on its LoS part only "
+                        "(default full)")
     t.add_argument("--episodes", type=int, default=200, help="training episodes (default 200; the paper: 4500)")
     t.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     t.add_argument("--seeds", type=int, default=1, help="number of agents/seeds trained at once (default 1)")

@@ -61,6 +61,11 @@ class IRSISACEnv(gym.Env):
         self.render_mode = render_mode
         self._started = False
 
+    @property
+    def mdp(self) -> BatchMDP:
+        """The batch of one MDP stepped (its generator is ``np_random``; `BatchMDP.peek_draws`)."""
+        return self._mdp
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         self._mdp.set_rngs([self.np_random])

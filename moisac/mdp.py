@@ -1,17 +1,23 @@
 """The paper's MDP (Section IV-B) for K independent copies at once, arrays in and arrays out.
 
-`BatchMDP` is the one implementation of state, action decoding, transition, boundary penalty, reward
-and termination; the Gymnasium environment (`moisac.env`) is the batch of one and the vector
-environment (`moisac.vec`) the batch of K. Copies may be scenario variants of the same shape
-(M, N, L) and horizon: P_max, altitude, start, weights, channel constants... each copy keeps its own.
-Every copy draws from its own random generator, so copy k of a batch reproduces exactly the single
-environment seeded like it.
+`BatchMDP` is the one implementation of state, action decoding, transition, the order of a slot's random
+draws, boundary penalty, reward and termination; the Gymnasium environment (`moisac.env`) is the batch
+of one and the vector environment (`moisac.vec`) the batch of K. Copies may be scenario variants of the
+same shape (M, N, L) and horizon: P_max, altitude, start, weights, channel constants... each copy keeps
+its own. Every copy draws from its own random generator, so copy k of a batch reproduces exactly the
+single environment seeded like it.
+
+Beside it: `decode_action` and its inverse `encode_action` (the action layout), `decode_observation`
+(the state in metres from an observation), `energy_bounds` (E' of Eq. 16's normalisation). A slot is
+scored by `moisac.physics.SlotEvaluator`, the fused evaluation of Eqs. 1-14 (equal to composing the
+public physics functions to rounding); `BatchMDP.peek_draws` reads what a copy will draw next without
+drawing it, so no solver re-implements the step order.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -19,7 +25,15 @@ from scipy.optimize import minimize_scalar
 from . import physics
 from .scenario import UAV, Scenario
 
-__all__ = ["BatchMDP", "StepResult", "decode_action", "energy_bounds"]
+__all__ = ["BatchMDP", "StepResult", "decode_action", "encode_action", "decode_observation", "energy_bounds"]
+
+# Row-wise dot products (a gufunc in numpy >= 2, several times cheaper per call than einsum).
+_vecdot = getattr(np, "vecdot", None) or (lambda x, y: np.einsum("...i,...i->...", x, y))
+
+_SQRT_HALF = np.sqrt(0.5)  # the scale of `physics.draw_nlos`: CN(0, 1) = (x + j y) / sqrt(2)
+# The step's constants as 0-d arrays: numpy converts a Python float operand on every call (same values).
+_ZERO, _ONE, _NEG_ONE, _HALF, _TEN, _PI, _SQRT_HALF_0D = (np.array(c) for c in (0.0, 1.0, -1.0, 0.5, 10.0, np.pi,
+                                                                                  _SQRT_HALF))
 
 
 def energy_bounds(uav: UAV, slot_duration: float) -> tuple[float, float]:
@@ -35,6 +49,11 @@ def energy_bounds(uav: UAV, slot_duration: float) -> tuple[float, float]:
     return e_min * slot_duration, e_max * slot_duration
 
 
+# ----------------------------------------------------------------------------------------------
+# Actions and observations
+# ----------------------------------------------------------------------------------------------
+
+
 def decode_action(a: np.ndarray, M: int, N: int, L: int, p_max: np.ndarray | float, v_max: np.ndarray | float):
     """Action in [-1, 1]^(2MN+L+2) -> (W (..., M, N), theta (..., L), v (...), yaw (...)).
 
@@ -42,6 +61,7 @@ def decode_action(a: np.ndarray, M: int, N: int, L: int, p_max: np.ndarray | flo
     then L phases, speed, yaw. ``W = sqrt(P_max) W_raw / ||W_raw||_F`` (full power),
     ``theta = pi (a + 1)``, ``v = (a + 1)/2 V_max``, ``yaw = pi a``. An all-zero W_raw, which has no
     direction, decodes to equal power on every entry. Inputs outside [-1, 1] are clipped first.
+    ``a (..., 2MN+L+2)`` float; W complex128, the rest float64.
     """
     a = np.clip(np.asarray(a, dtype=float), -1.0, 1.0)
     mn = M * N
@@ -57,6 +77,60 @@ def decode_action(a: np.ndarray, M: int, N: int, L: int, p_max: np.ndarray | flo
     return W, theta, v, yaw
 
 
+def encode_action(W: np.ndarray, theta: np.ndarray, v: np.ndarray, yaw: np.ndarray,
+                  v_max: np.ndarray | float) -> np.ndarray:
+    """The inverse of `decode_action` up to the power normalisation of W -> (..., 2MN+L+2) in [-1, 1].
+
+    ``W (..., M, N)`` complex is scaled so that its largest real or imaginary part is 1 (decoding
+    restores full power); ``theta (..., L)`` any real phases (taken mod 2 pi); ``v (...)`` in
+    [0, V_max]; ``yaw (...)`` in [-pi, pi]. So ``decode_action(encode_action(W, theta, v, yaw, V))``
+    gives back ``sqrt(P_max) W / ||W||_F``, ``theta mod 2 pi``, v and yaw, to rounding.
+    """
+    W = np.asarray(W)
+    peak = np.maximum(np.abs(W.real).max(axis=(-2, -1)), np.abs(W.imag).max(axis=(-2, -1)))
+    Wn = W / np.where(peak > 0, peak, 1.0)[..., None, None]
+    flat = Wn.reshape(W.shape[:-2] + (-1,))
+    a_th = np.mod(theta, 2 * np.pi) / np.pi - 1.0
+    a_v = 2.0 * np.asarray(v) / v_max - 1.0
+    a_yaw = np.asarray(yaw) / np.pi
+    return np.clip(np.concatenate([flat.real, flat.imag, a_th, a_v[..., None], a_yaw[..., None]], axis=-1), -1, 1)
+
+
+def _obs_scale(scs: Sequence[Scenario]) -> np.ndarray:
+    """(K, 3): the observation's position scale (x_max, y_max, max(x_max, y_max)) of each scenario."""
+    return np.array([(s.geometry.x_max, s.geometry.y_max, max(s.geometry.x_max, s.geometry.y_max))
+                     for s in scs], dtype=float)
+
+
+def decode_observation(obs: np.ndarray, scenario: Scenario | Sequence[Scenario]) -> dict[str, np.ndarray]:
+    """The state, in slots and metres, of observations ``[t/T, q_r, q_u_1..q_u_N, q_g, ...]``
+    (`BatchMDP.observation`; entries after q_g, such as a conditioned environment's weight, are ignored).
+
+    ``obs (..., D)`` float with D >= 3N + 7; ``scenario``: one `Scenario` for all rows, or one per row of
+    a ``(K, D)`` batch. Returns ``t (...)`` int64 (the slot index), ``q_r (..., 3)``, ``q_u (..., N, 3)``
+    and ``q_g (..., 3)``, float64 (positions times the scale that `BatchMDP.observation` divides by).
+    """
+    one = isinstance(scenario, Scenario)
+    scs = [scenario] if one else list(scenario)
+    scale = _obs_scale(scs)
+    horizon = np.array([s.horizon.slots for s in scs], dtype=float)
+    if one:
+        scale, horizon = scale[0], horizon[0]
+    obs = np.asarray(obs, dtype=float)
+    N = scs[0].N
+    return {
+        "t": np.rint(obs[..., 0] * horizon).astype(np.int64),
+        "q_r": obs[..., 1:4] * scale,
+        "q_u": obs[..., 4:4 + 3 * N].reshape(obs.shape[:-1] + (N, 3)) * scale[..., None, :],
+        "q_g": obs[..., 4 + 3 * N:7 + 3 * N] * scale,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# The MDP
+# ----------------------------------------------------------------------------------------------
+
+
 @dataclass
 class StepResult:
     """One step of K copies. `info` holds arrays with leading dim K."""
@@ -68,10 +142,30 @@ class StepResult:
     info: dict[str, np.ndarray]
 
 
-class BatchMDP:
-    """K copies of the MDP stepped together. All copies share (M, N, L) and the horizon T."""
+def _walk_users(q_u: np.ndarray, heading: np.ndarray, step: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """The users' random-walk step: each user moves ``step`` metres along its heading, clipped to the
+    area. ``q_u (..., N, 3)``, ``heading (..., N)``, ``step (...)``, ``area (..., 2)`` -> new q_u (a copy)."""
+    q = np.array(q_u, dtype=float)
+    d = np.asarray(step, dtype=float)[..., None]
+    hi = np.asarray(area, dtype=float)
+    q[..., 0] = np.minimum(np.maximum(q[..., 0] + d * np.cos(heading), 0.0), hi[..., 0, None])
+    q[..., 1] = np.minimum(np.maximum(q[..., 1] + d * np.sin(heading), 0.0), hi[..., 1, None])
+    return q
 
-    def __init__(self, scenarios: Scenario | Sequence[Scenario]):
+
+class BatchMDP:
+    """K copies of the MDP stepped together. All copies share (M, N, L) and the horizon T.
+
+    State: ``t`` (shared), ``q_r (K, 3)``, ``q_u (K, N, 3)``, ``q_g (K, 3)`` (float64, metres) and one
+    numpy generator per copy (`set_rngs`; `rng_states` / `set_rng_states` save and restore their states).
+
+    ``draw_ahead``: let each copy draw a block of its next slots at once (the same numbers, fewer calls;
+    much faster for large K). Its generator is then ahead of the slot between steps, so only use it
+    when nothing else draws from or reads those generator objects directly (the vector environment,
+    whose generators are its own); `rng_states`, `set_rngs`, `reset` and `peek_draws` account for it.
+    """
+
+    def __init__(self, scenarios: Scenario | Sequence[Scenario], draw_ahead: bool = False):
         scs = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
         if not scs:
             raise ValueError("BatchMDP needs at least one scenario")
@@ -80,7 +174,7 @@ class BatchMDP:
             raise ValueError("copies of one batch must share (M, N, L) and horizon.slots; got "
                              f"{sorted(shapes)}")
         self.scenarios = scs
-        self.K = len(scs)
+        self.K = K = len(scs)
         s0 = scs[0]
         self.M, self.N, self.L, self.T = s0.M, s0.N, s0.L, s0.horizon.slots
         self.obs_dim, self.action_dim = s0.obs_dim, s0.action_dim
@@ -99,29 +193,186 @@ class BatchMDP:
         self.after_move = np.array([s.mdp.evaluate_at == "after_move" for s in scs])
         self.random_users = np.array([s.users.placement == "random" for s in scs])
         self.walk = col(lambda s: s.users.walk_speed if s.users.mobility == "random_walk" else 0.0)
-        scale = np.maximum(self.area[:, 0], self.area[:, 1])
-        self.obs_scale = np.stack([self.area[:, 0], self.area[:, 1], scale], axis=-1)  # (K, 3)
+        self.obs_scale = _obs_scale(scs)  # (K, 3)
         # Propulsion: one group per distinct UAV model (usually one), so P(v) is one array call.
-        self._uav_groups: dict[UAV, np.ndarray] = {}
+        groups: dict[UAV, list[int]] = {}
         for k, s in enumerate(scs):
-            self._uav_groups.setdefault(s.uav, []).append(k)  # type: ignore[arg-type]
-        self._uav_groups = {u: np.array(ix) for u, ix in self._uav_groups.items()}
+            groups.setdefault(s.uav, []).append(k)
+        self._uav_groups = {u: np.array(ix) for u, ix in groups.items()}
         bounds = np.array([energy_bounds(s.uav, s.horizon.slot_duration) for s in scs])
         self.e_min, self.e_max = bounds[:, 0], bounds[:, 1]
-        self.rngs: list[np.random.Generator] = [np.random.default_rng(k) for k in range(self.K)]
+        self.rngs: list[np.random.Generator] = [np.random.default_rng(k) for k in range(K)]
         self.t = 0
-        self.q_r = np.zeros((self.K, 3))
-        self.q_u = np.array(self.link.q_u, dtype=float).copy()
-        self.q_g = np.array(self.link.q_g, dtype=float).copy()
+        # The slot's evaluator holds the users and the target; q_u (K, N, 3) and q_g (K, 3) are views of
+        # its (batch-last) arrays, as q_r (K, 3) is of the UAV's (3, K).
+        ev = self._eval = physics.SlotEvaluator(self.link, self.noise, K)
+        self.q_u = ev.targets[:self.N, :, :K].transpose(2, 0, 1)
+        self.q_g = ev.targets[self.N, :, :K].T
+        # The evaluator's inputs this MDP writes, copies 0..K-1 (views).
+        self._ev_q, self._ev_theta, self._ev_W = ev.q_r[:, :K], ev.theta[:, :K], ev.W[..., :K]
+        self._ev_power, self._ev_nlos = ev.w_power[:K], ev.nlos[..., :K]
+        self._qr = np.zeros((3, K))
+        self.q_r = self._qr.T
+        self._area_t = np.ascontiguousarray(self.area.T)  # (2, K)
+        self._neg_penalty = -self.penalty
+        # Copies scored before the move: None (none), True (all) or their mask.
+        before = ~self.after_move
+        self._before_move = None if not before.any() else True if before.all() else before
+        # Constant per batch: the walking copies, the buffer of a slot's normals, the observation's
+        # constant part.
+        self._walkers = np.flatnonzero(self.walk > 0)
+        self._walk_step = self.walk[self._walkers] * self.t_d[self._walkers]  # metres per slot
+        self._walk_area = self.area[self._walkers]
+        self._mn = self.M * self.N
+        # Random draws: a block of slots per copy (one slot without draw_ahead; at most ~16 MB).
+        per_slot = K * self.N * (self.M * 2 + 1)
+        self._block = max(1, min(self.T, (1 << 21) // per_slot)) if draw_ahead else 1
+        self._normals = np.empty((K, self._block, self.N, self.M, 2))
+        self._headings = np.empty((self._walkers.size, self._block, self.N))
+        self._g_n = self._normals.view(complex)[..., 0].transpose(2, 3, 1, 0)  # (N, M, block, K): x + j y
+        self._drawn = (0, 0)  # the block holds slots [t0, t1)
+        self._block_start: list[dict[str, Any]] = []
+        self._scratch: dict[type, np.random.Generator] = {}
+        self._obs = np.zeros((K, self.obs_dim))
+        self._obs[:, 4 + 3 * self.N:] = self.q_g / self.obs_scale
+        self._users_moved()
 
-    # -- state ------------------------------------------------------------------------------------
+    # -- random state ---------------------------------------------------------------------------
+    # Every copy draws, per slot and in this order, the users' random-walk headings (if they walk) and
+    # the NLoS normals (`_draw`). With ``draw_ahead`` a copy draws a block of its next slots in one go
+    # (the same numbers: one call of n slots is the stream of n calls) into `_normals` / `_headings`;
+    # its generator is then ahead of the slot, and every place that shows or replaces a generator
+    # state first puts it back where it would be without the block (`_exact_states`, `_sync`).
+
     def set_rngs(self, rngs: Sequence[np.random.Generator]) -> None:
+        """Use these generators, one per copy (the objects themselves: their states move as copies draw).
+        The generators given before are first put in their exact state (they may be given again)."""
         if len(rngs) != self.K:
             raise ValueError(f"need {self.K} generators, got {len(rngs)}")
+        self._sync()
         self.rngs = list(rngs)
+
+    def rng_states(self) -> list[dict[str, Any]]:
+        """``bit_generator.state`` of every copy's generator, copy 0 first (what `set_rng_states` takes):
+        the state after exactly the draws of the slots stepped so far."""
+        return self._exact_states()
+
+    def set_rng_states(self, states: Sequence[dict[str, Any]]) -> None:
+        """Put every copy's generator (in place, copy 0 first) in a state `rng_states` returned."""
+        if len(states) != self.K:
+            raise ValueError(f"need {self.K} generator states, got {len(states)}")
+        for g, st in zip(self.rngs, states):
+            g.bit_generator.state = st
+        self._drawn = (self.t, self.t)
+
+    @staticmethod
+    def _draw(g: np.random.Generator, heading: np.ndarray | None, normals: np.ndarray) -> None:
+        """The random draws of one copy's next ``len(normals)`` slots from ``g``, in the order of `step`:
+        per slot, the users' random-walk headings ``heading[i] (N,)`` ~ U[-pi, pi) if the users walk
+        (``heading`` given), then the NLoS normals ``normals[i] (N, M, 2)`` that `physics.draw_nlos`
+        draws (before its 1/sqrt(2)). Static users: all slots in one call, the stream of one call per slot."""
+        if heading is None:
+            g.standard_normal(out=normals)
+            return
+        for i in range(len(normals)):
+            heading[i] = g.uniform(-np.pi, np.pi, size=heading.shape[-1])
+            g.standard_normal(out=normals[i])
+
+    def _scratch_gen(self, like: np.random.Generator) -> np.random.Generator:
+        """A reusable generator of the same bit generator type as ``like`` (its state is then set)."""
+        kind = type(like.bit_generator)
+        g = self._scratch.get(kind)
+        if g is None:
+            g = self._scratch[kind] = np.random.Generator(kind())
+        return g
+
+    def _draw_block(self) -> None:
+        """Draw every copy's next slots (a block of `_block` slots, at most to the horizon) into the
+        buffers, each copy from its own generator; keep the states the block started from."""
+        n = min(self._block, self.T - self.t)
+        if n > 1:
+            self._block_start = [g.bit_generator.state for g in self.rngs]
+        j = 0
+        for k, g in enumerate(self.rngs):
+            if self.walk[k] > 0:
+                self._draw(g, self._headings[j, :n], self._normals[k, :n])
+                j += 1
+            else:
+                self._draw(g, None, self._normals[k, :n])
+        self._drawn = (self.t, self.t + n)
+
+    def _exact_states(self) -> list[dict[str, Any]]:
+        """Every copy's generator state after exactly the draws of the slots stepped so far."""
+        t0, t1 = self._drawn
+        if self.t >= t1 or t1 - t0 <= 1:  # no block drawn ahead of the slot
+            return [g.bit_generator.state for g in self.rngs]
+        out, n = [], self.t - t0
+        for k, (g, st) in enumerate(zip(self.rngs, self._block_start)):
+            h = self._scratch_gen(g)
+            h.bit_generator.state = st
+            self._draw(h, np.empty((n, self.N)) if self.walk[k] > 0 else None, np.empty((n, self.N, self.M, 2)))
+            out.append(h.bit_generator.state)
+        return out
+
+    def _sync(self) -> None:
+        """Put every generator in its exact state (`_exact_states`) and forget the block."""
+        t0, t1 = self._drawn
+        if self.t < t1 and t1 - t0 > 1:
+            for g, st in zip(self.rngs, self._exact_states()):
+                g.bit_generator.state = st
+        self._drawn = (self.t, self.t)
+
+    def peek_draws(self, k: int, slots: int = 1, q_u: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """What copy k's next ``slots`` steps will draw, without drawing it (read from the block drawn
+        ahead and from a copy of the copy's generator; the copy's own generator is not touched).
+        Returns ``q_u (slots, N, 3)``, the users after each slot's random-walk step (from ``q_u (N, 3)``,
+        default the copy's users now), and ``nlos (slots, N, M)`` complex128, each slot's NLoS parts g_N
+        (Eq. 1), exactly as `step` will draw them."""
+        walks = self.walk[k] > 0
+        heading = np.empty((slots, self.N)) if walks else None
+        normals = np.empty((slots, self.N, self.M, 2))
+        t0, t1 = self._drawn
+        have = min(max(t1 - self.t, 0), slots)  # slots already in the block
+        if have:
+            i = self.t - t0
+            normals[:have] = self._normals[k, i:i + have]
+            if walks:
+                heading[:have] = self._headings[int(np.searchsorted(self._walkers, k)), i:i + have]
+        if have < slots:
+            g = self._scratch_gen(self.rngs[k])
+            g.bit_generator.state = self.rngs[k].bit_generator.state
+            self._draw(g, None if heading is None else heading[have:], normals[have:])
+        q = np.array(self.q_u[k] if q_u is None else q_u, dtype=float)
+        qs = np.empty((slots, self.N, 3))
+        for i in range(slots):
+            if walks:
+                q = _walk_users(q, heading[i], self.walk[k] * self.t_d[k], self.area[k])
+            qs[i] = q
+        normals *= _SQRT_HALF
+        return {"q_u": qs, "nlos": normals.view(complex)[..., 0]}
+
+    def _slot_draws(self) -> None:
+        """This slot's draws (`_draw_block` when the block is used up): moves the walking users and puts
+        the NLoS parts g_N into the evaluator."""
+        if self.t >= self._drawn[1]:
+            self._draw_block()
+        i = self.t - self._drawn[0]
+        if self._walkers.size:
+            w = self._walkers
+            self.q_u[w] = _walk_users(self.q_u[w], self._headings[:, i], self._walk_step, self._walk_area)
+            self._users_moved()
+        np.multiply(self._g_n[..., i, :], _SQRT_HALF_0D, out=self._ev_nlos)  # as `physics.draw_nlos`
+
+    # -- state ------------------------------------------------------------------------------------
+    def _users_moved(self) -> None:
+        """Recompute what depends on the users only: their direct links' LoS part, their observation."""
+        self._eval.refresh()
+        K, N = self.K, self.N
+        np.divide(self.q_u, self.obs_scale[:, None, :], out=self._obs[:, 4:4 + 3 * N].reshape(K, N, 3))
 
     def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Put the (masked) copies at t = 0 and the UAV at its start; returns all observations."""
+        self._sync()
         ks = range(self.K) if mask is None else np.flatnonzero(mask)
         for k in ks:
             self.q_r[k] = (*self.start[k], self.altitude[k])
@@ -132,14 +383,17 @@ class BatchMDP:
             else:
                 self.q_u[k] = self.scenarios[k].users.positions
         self.t = 0
+        self._drawn = (0, 0)
+        self._users_moved()
         return self.observation()
 
     def observation(self) -> np.ndarray:
-        """s = [t/T, q_r, q_u_1..q_u_N, q_g] with positions divided by (x_max, y_max, max(x_max, y_max))."""
-        sc = self.obs_scale
-        parts = [np.full((self.K, 1), self.t / self.T), self.q_r / sc,
-                 (self.q_u / sc[:, None, :]).reshape(self.K, -1), self.q_g / sc]
-        return np.concatenate(parts, axis=-1)
+        """s = [t/T, q_r, q_u_1..q_u_N, q_g] with positions divided by (x_max, y_max, max(x_max, y_max))
+        -> (K, obs_dim) float64, a fresh array."""
+        obs = self._obs.copy()
+        obs[:, 0] = self.t / self.T
+        np.divide(self.q_r, self.obs_scale, out=obs[:, 1:4])
+        return obs
 
     def propulsion(self, v: np.ndarray) -> np.ndarray:
         """P(v) in W for each copy's UAV model."""
@@ -152,46 +406,70 @@ class BatchMDP:
         return out
 
     # -- dynamics ---------------------------------------------------------------------------------
+    def _decode_beams(self, a: np.ndarray) -> None:
+        """Put the beamformers and phases of clipped actions ``a (K, A)`` (`decode_action`) into the
+        evaluator: ``W_raw (M, N, K)`` with its full-power scale ``P_max / ||W_raw||_F^2``, and theta."""
+        K, mn = self.K, self._mn
+        at = a.T  # (A, K)
+        W = self._ev_W
+        W.real = at[:mn].reshape(self.M, self.N, K)
+        W.imag = at[mn:2 * mn].reshape(self.M, self.N, K)
+        n2 = _vecdot(a[:, :2 * mn], a[:, :2 * mn])  # ||W_raw||_F^2
+        if not np.logical_and.reduce(n2):  # a W_raw of zeros has no direction: equal power everywhere
+            zero = n2 == 0.0
+            W[..., zero] = 1.0
+            n2[zero] = mn
+        np.divide(self.p_max, n2, out=self._ev_power)
+        np.multiply(at[2 * mn:2 * mn + self.L] + _ONE, _PI, out=self._ev_theta)  # pi (a + 1)
+
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply one action per copy (K, action_dim); score the slot; advance time."""
         actions = np.asarray(actions, dtype=float)
-        if actions.shape != (self.K, self.action_dim):
-            raise ValueError(f"actions must have shape {(self.K, self.action_dim)}, got {actions.shape}")
+        K = self.K
+        if actions.shape != (K, self.action_dim):
+            raise ValueError(f"actions must have shape {(K, self.action_dim)}, got {actions.shape}")
         if self.t >= self.T:
             raise RuntimeError("the episode has ended (t = T): call reset() first")
-        W, theta, v, yaw = decode_action(actions, self.M, self.N, self.L, self.p_max, self.v_max)
+        # Decoding (`decode_action`): W, theta into the evaluator; v, yaw.
+        a = np.minimum(np.maximum(actions, _NEG_ONE), _ONE)
+        self._decode_beams(a)
+        v = _HALF * (a[:, -2] + _ONE) * self.v_max
+        yaw = _PI * a[:, -1]
 
-        # Eq. 15, clipped to the area; leaving it costs the penalty PV.
-        q_old = self.q_r.copy()
-        step = (v * self.t_d)[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
-        xy = q_old[:, :2] + step
-        clipped = np.clip(xy, 0.0, self.area)
-        violation = np.any(clipped != xy, axis=-1)
-        self.q_r[:, :2] = clipped
+        # Eq. 15, clipped to the area; leaving it costs the penalty PV. The scored position: after the
+        # move (mdp.evaluate_at = "after_move") or before it.
+        q_eval = self._ev_q
+        if self._before_move is not None:
+            np.copyto(q_eval, self._qr)
+        heading = np.empty((2, K))
+        np.cos(yaw, out=heading[0])
+        np.sin(yaw, out=heading[1])
+        xy = self._qr[:2] + (v * self.t_d) * heading
+        clipped = np.minimum(np.maximum(xy, _ZERO), self._area_t)
+        violation = np.logical_or.reduce(clipped != xy, axis=0)
+        self._qr[:2] = clipped
+        if self._before_move is None:
+            np.copyto(q_eval, self._qr)
+        elif self._before_move is not True:
+            np.copyto(q_eval, self._qr, where=~self._before_move)
 
-        # Users' random walk (a no-op for static users: no random number is drawn for them).
-        for k in np.flatnonzero(self.walk > 0):
-            ang = self.rngs[k].uniform(-np.pi, np.pi, size=self.N)
-            d = self.walk[k] * self.t_d[k]
-            self.q_u[k, :, 0] = np.clip(self.q_u[k, :, 0] + d * np.cos(ang), 0, self.area[k, 0])
-            self.q_u[k, :, 1] = np.clip(self.q_u[k, :, 1] + d * np.sin(ang), 0, self.area[k, 1])
-
-        # The slot's channels, with each copy's own NLoS draw.
-        q_eval = np.where(self.after_move[:, None], self.q_r, q_old)
-        nlos = np.stack([physics.draw_nlos(r, (self.N, self.M)) for r in self.rngs])
-        ch = physics.channels(self.link, q_eval, None, q_u=self.q_u, q_g=self.q_g, nlos=nlos)
-        H = physics.composite_channel(ch.h_bu, ch.h_ru, theta, ch.H_br)
-        rate = physics.sum_rate(H, W, self.noise)
-        gain = physics.beampattern_gain(ch.b, theta, ch.H_br, W)
-        gain_db = 10.0 * np.log10(np.maximum(gain, self.gain_floor))
+        # The slot's draws (the users' random walk, then each copy's NLoS), then its scores.
+        self._slot_draws()
+        rate, gain = self._eval()
+        gain_db = _TEN * np.log10(np.maximum(gain, self.gain_floor))
         energy = self.propulsion(v) * self.t_d
         energy_n = (self.e_max - energy) / (self.e_max - self.e_min)
 
-        vec = np.stack([rate, gain_db, energy_n], axis=-1)
-        reward = (self.weights * vec).sum(axis=-1) - self.penalty * violation
-        terms = np.concatenate([self.weights * vec, -(self.penalty * violation)[:, None]], axis=-1)
+        vec = np.empty((K, 3))
+        vec[:, 0], vec[:, 1], vec[:, 2] = rate, gain_db, energy_n
+        terms = np.empty((K, 4))  # zeta_i eta_i v_i, then -PV violation
+        np.multiply(self.weights, vec, out=terms[:, :3])
+        np.multiply(self._neg_penalty, violation, out=terms[:, 3])
+        reward = np.add.reduce(terms, axis=-1)  # = sum_i zeta_i eta_i v_i - PV violation (Eq. 24)
         self.t += 1
-        terminated = np.full(self.K, self.t >= self.T)
+        terminated = np.zeros(K, dtype=bool)
+        if self.t >= self.T:
+            terminated[:] = True
         info = {
             "rate": rate, "gain": gain, "gain_db": gain_db, "energy": energy, "energy_norm": energy_n,
             "position": self.q_r.copy(), "speed": v, "yaw": yaw, "violation": violation,

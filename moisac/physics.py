@@ -8,18 +8,17 @@ Conventions (one everywhere): for a unit direction `k` from an array towards a f
 a ULA of M elements along x has response ``a_M(u)[m] = exp(-j pi m u)`` with ``u = k_x``; the
 horizontal UPA has ``b(k) = a_Lx(k_x) kron a_Ly(k_y)``, element ``l = lx*Ly + ly``.
 
-For many slots at once, `slot_objectives` gives a slot's (R^U, G) from positions, W and theta in
-one fused, chunked, threaded call, with the numbers of composing `channels`, `composite_channel`,
-`sum_rate` and `beampattern_gain` (``python -m moisac.bench physics`` times both).
+`SlotEvaluator` is the fused evaluation of a slot's (R^U, G) from positions, W and theta that the
+environment (`moisac.mdp.BatchMDP.step`) runs, with the numbers of composing `channels`,
+`composite_channel`, `sum_rate` and `beampattern_gain` (to rounding); it holds its inputs batch last,
+the one exception to the layout above. `slot_objectives` applies it to any batch of slots
+(``python -m moisac.bench physics`` times the environment's step, both and a per-slot loop).
 """
 
 from __future__ import annotations
 
+import functools
 import math
-import os
-import queue
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -41,6 +40,7 @@ __all__ = [
     "propulsion_power",
     "sensing_optimal_phases",
     "sensing_gain_bound",
+    "SlotEvaluator",
     "slot_objectives",
 ]
 
@@ -287,17 +287,26 @@ def beampattern_gain(b: np.ndarray, theta: np.ndarray, H_br: np.ndarray, W: np.n
 _DEFAULT_UAV = UAV()
 
 
+@functools.lru_cache(maxsize=64)
+def _propulsion_constants(u: UAV) -> tuple[np.ndarray, ...]:
+    """The constants of `propulsion_power` for one UAV model, as 0-d arrays (numpy converts a Python
+    float on every call; these are the same float64 values, so the same results)."""
+    c = lambda x: np.array(float(x))  # noqa: E731
+    return (c(u.p_a), c(3.0), c(u.v_tip ** 2), c(1.0), c(4.0 * u.v_a ** 4), c(u.p_b), c(2.0 * u.v_a ** 2),
+            c(0.5 * u.d_0 * u.rho * u.solidity * u.disc_area))
+
+
 def propulsion_power(v: np.ndarray | float, uav: UAV | None = None) -> np.ndarray:
-    """Rotary-wing propulsion power P(v) in W at horizontal speed v m/s (Eq. 16 without t_d).
+    """Rotary-wing propulsion power P(v) in W at horizontal speed v m/s (Eq. 16 without t_d) -> v's shape.
 
     ``P(v) = Pa (1 + 3v^2/Vtip^2) + Pb sqrt(sqrt(1 + v^4/(4 va^4)) - v^2/(2 va^2)) + d0 rho s A v^3 / 2``.
     """
-    u = _DEFAULT_UAV if uav is None else uav
+    p_a, three, v_tip2, one, va4_4, p_b, va2_2, k_par = _propulsion_constants(_DEFAULT_UAV if uav is None else uav)
     v = np.asarray(v, dtype=float)
     v2 = v * v
-    blade = u.p_a * (1.0 + 3.0 * v2 / u.v_tip ** 2)
-    induced = u.p_b * np.sqrt(np.sqrt(1.0 + v2 * v2 / (4.0 * u.v_a ** 4)) - v2 / (2.0 * u.v_a ** 2))
-    parasite = 0.5 * u.d_0 * u.rho * u.solidity * u.disc_area * v2 * v
+    blade = p_a * (one + three * v2 / v_tip2)
+    induced = p_b * np.sqrt(np.sqrt(one + v2 * v2 / va4_4) - v2 / va2_2)
+    parasite = k_par * v2 * v
     return blade + induced + parasite
 
 
@@ -322,13 +331,13 @@ def sensing_gain_bound(beta_br: np.ndarray, L: int, M: int, p_max: float | np.nd
 
 
 # ----------------------------------------------------------------------------------------------
-# Fast exp(j x) for the batched kernels
+# exp(j x) by table, for the fused slot evaluation
 # ----------------------------------------------------------------------------------------------
 
 # exp(j x) = T[m mod NT] * exp(j h r) with x = (m + r) h, h = 2 pi / NT, |r| <= 1/2: |h r| <= 1.9e-4, so
 # cos(h r) = 1 - (h r)^2 / 2 and sin(h r) = h r - (h r)^3 / 6 are exact to 6e-17. T is rounded from
-# extended precision where the platform has it. Agrees with np.exp(1j x) to |x| 1e-16 + 3e-16; about
-# 3x cheaper than np.cos + np.sin (13 numpy passes, all SIMD).
+# extended precision where the platform has it. Agrees with np.exp(1j x) to |x| 1e-16 + 3e-16, in about
+# a dozen SIMD passes: several times cheaper than np.cos + np.sin, which are scalar libm calls here.
 _NT = 16384
 _ld = np.longdouble
 _TAB_ANG = np.arange(_NT, dtype=_ld) * (8 * np.arctan(_ld(1)) / _NT)
@@ -337,390 +346,209 @@ del _ld, _TAB_ANG
 _TURN = _NT / (2 * np.pi)
 _H = 2 * np.pi / _NT
 _C1, _S2 = -_H ** 2 / 2, -_H ** 3 / 6
-_FAST_BOUND = 8 * np.pi  # |x| beyond this (or non-finite x): np.exp, element by element
+# As 0-d arrays: numpy converts a Python float operand on every call (same values, so same results).
+_EXPJ_CONSTANTS = (np.array(_TURN), np.array(_NT - 1, dtype=np.intp), np.array(_C1), np.array(_S2), np.array(_H),
+                   np.array(1.0))
+_PI, _ONE = np.array(np.pi), np.array(1.0)
+_PHASE_BOUND = 6 * np.pi  # the evaluator's theta: |theta| at most this (wider phases are wrapped first)
 
 
-class _Workspace:
-    """Scratch arrays of one thread for the fused kernel, reused from chunk to chunk and call to call
-    (no allocation, no page faults). Holds a few MB per thread."""
-
-    def __init__(self) -> None:
-        self._flat: dict[tuple[str, str], np.ndarray] = {}
-        self._views: dict[tuple, np.ndarray] = {}
-
-    def __call__(self, name: str, shape: tuple[int, ...], dtype=float) -> np.ndarray:
-        key = (name, shape, dtype)
-        a = self._views.get(key)
-        if a is None:
-            n = math.prod(shape)
-            fkey = (name, np.dtype(dtype).char)
-            flat = self._flat.get(fkey)
-            if flat is None or flat.size < n or len(self._views) > 4096:
-                if flat is None or flat.size < n:
-                    flat = self._flat[fkey] = np.empty(n, dtype=dtype)
-                self._views.clear()
-            a = self._views[key] = flat[:n].reshape(shape)
-        return a
-
-
-_TLS = threading.local()
-
-
-def _workspace() -> _Workspace:
-    ws = getattr(_TLS, "ws", None)
-    if ws is None:
-        ws = _TLS.ws = _Workspace()
-    return ws
-
-
-def _expj_table(x: np.ndarray, out: np.ndarray, ws: _Workspace | None = None) -> np.ndarray:
-    """exp(j x) into ``out`` (complex, x's shape): by table and series where |x| <= _FAST_BOUND, by
-    np.exp elsewhere (and for NaN). Element by element, so a slot's value never depends on its
-    neighbours. Scratch from ``ws`` when given (the fused kernel), else fresh arrays."""
-    def tmp(name, dtype=float):
-        return np.empty(x.shape, dtype) if ws is None else ws(name, x.shape, dtype)
-
-    u = np.multiply(x, _TURN, out=tmp("xu"))
-    m = np.rint(u, out=tmp("xm"))
-    idx = tmp("xi", np.intp)
-    np.copyto(idx, m, casting="unsafe")
-    np.bitwise_and(idx, _NT - 1, out=idx)  # m mod NT, and in range whatever m is (NaN x gives NaN r)
+def _expj(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """exp(j x) (x's shape, complex128; into ``out`` if given) by table and series (above), for
+    |x| <= 8 pi (NaN gives NaN). Element by element, so a value never depends on its neighbours or on
+    the array's size."""
+    turn, mask, c1, s2, h, one = _EXPJ_CONSTANTS
+    u = np.multiply(x, turn)
+    m = np.rint(u)
+    idx = m.astype(np.intp)
+    np.bitwise_and(idx, mask, out=idx)  # m mod NT
     r = np.subtract(u, m, out=u)
     z = np.multiply(r, r, out=m)
-    g = np.take(_TAB, idx, out=tmp("xg", complex), mode="clip")
+    if out is None:
+        out = np.empty(x.shape, dtype=complex)
     re, im = out.real, out.imag
-    np.multiply(z, _C1, out=re)
-    re += 1.0
-    np.multiply(z, _S2, out=im)
-    im += _H
-    im *= r
-    out *= g
-    if not (-_FAST_BOUND <= x.min() and x.max() <= _FAST_BOUND):  # rare: wild or NaN phases
-        wild = ~(np.abs(x) <= _FAST_BOUND)
-        out[wild] = np.exp(1j * x[wild])
+    np.multiply(z, c1, out=re)
+    re += one  # cos(h r) = 1 - (h r)^2 / 2
+    np.multiply(z, s2, out=im)
+    im += h
+    im *= r  # sin(h r) = h r - (h r)^3 / 6
+    out *= _TAB.take(idx, mode="clip")
     return out
 
 
 # ----------------------------------------------------------------------------------------------
-# Fused slot evaluation: positions, W, theta -> (R^U, G), for big batches
+# Fused slot evaluation: positions, W, theta -> (R^U, G); what `moisac.mdp.BatchMDP.step` runs
 # ----------------------------------------------------------------------------------------------
 
-_CHUNK = 2048  # slots per kernel call (measured: smaller pays more per-call overhead, larger is no faster)
-try:
-    _CPUS = len(os.sched_getaffinity(0))
-except AttributeError:  # pragma: no cover - not Linux
-    _CPUS = os.cpu_count() or 1
-_POOL: ThreadPoolExecutor | None = None
-_POOL_LOCK = threading.Lock()
+
+_PAD = 8  # the evaluator works on a multiple of this many copies (see `SlotEvaluator`)
 
 
-def _pool(n: int) -> ThreadPoolExecutor:
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is None or _POOL._max_workers < n:  # type: ignore[attr-defined]
-            _POOL = ThreadPoolExecutor(max_workers=n, thread_name_prefix="moisac-physics")
-        return _POOL
+def _padded(B: int) -> int:
+    """The number of copies a batch of B is computed on: B rounded up to a multiple of `_PAD`."""
+    return max(_PAD, -(-B // _PAD) * _PAD)
 
 
-def _flat(x: np.ndarray, full: tuple[int, ...], tail: tuple[int, ...], B: int) -> np.ndarray:
-    """x broadcast to ``full + tail`` and flattened to ``(B,) + tail`` (a view when it can be)."""
-    if x.shape != full + tail:
-        x = np.broadcast_to(x, full + tail)
-    return x.reshape((B,) + tail)
+def _per_copy(x, B: int, Bp: int, tail: tuple[int, ...] = ()) -> np.ndarray:
+    """A parameter broadcast to B copies, padded to Bp by repeating the last, batch last and
+    contiguous: tail + (Bp,), float64."""
+    x = np.broadcast_to(np.asarray(x, dtype=float), (B,) + tail)
+    x = np.concatenate([x, np.broadcast_to(x[-1:], (Bp - B,) + tail)])
+    return np.ascontiguousarray(np.moveaxis(x, 0, -1))
 
 
-def _per_slot(x, full: tuple[int, ...], B: int):
-    """A per-slot number as a float (when it is one number for all slots) or flattened: (B,)."""
-    x = np.asarray(x, dtype=float)
-    return float(x) if x.ndim == 0 else _flat(x, full, (), B)
+class SlotEvaluator:
+    """One slot's ``(R^U, G)`` for B copies with fixed link parameters (BS, exponents, Rician factor,
+    noise): the fused evaluation that `moisac.mdp.BatchMDP.step` runs, about 50 numpy calls whatever B.
 
+    Equals, to ~1e-14 relative (rounding only)::
 
-_PAD = 8  # chunks are computed on a multiple of this many slots (see `_slot_chunk`)
+        ch = channels(link, q_r, None, q_u=q_u, q_g=q_g, nlos=nlos)
+        H = composite_channel(ch.h_bu, ch.h_ru, theta, ch.H_br)
+        R, G = sum_rate(H, sqrt(w_power) W, noise), beampattern_gain(ch.b, theta, ch.H_br, sqrt(w_power) W)
 
+    How: H_br is rank one (Eq. 2), so ``h_ru_n^H Phi H_br = sqrt(beta_br) s_n S_n alpha_b^H`` and
+    ``b^H Phi H_br w = sqrt(beta_br) S_g alpha_b^H w``, with ``s_n = sqrt(L0 / d_ru_n^iota_ru)`` (Eq. 4)
+    and ``S_t = sum_l conj(a_t,l) e^{j theta_l} alpha_br_l`` for every user t and the target (Eqs. 7,
+    14): a UPA sum ``sum_lx zx^lx sum_ly zy^ly e^{j theta}`` with ``z = e^{j pi (k_r->t + k_b->r)}``.
+    Nothing of size L x M is formed; exp(j x) is a table look-up (`_expj`); the direct links' LoS part
+    (Eq. 1) is computed once per users' positions (`refresh`).
 
-def _rows(a: np.ndarray, i0: int, i1: int, Cp: int) -> np.ndarray:
-    """Rows i0..i1 of a per-slot array, padded to Cp rows by repeating the last one."""
-    if i1 - i0 == Cp:
-        return a[i0:i1]
-    out = np.empty((Cp,) + a.shape[1:], dtype=a.dtype)
-    out[:i1 - i0] = a[i0:i1]
-    out[i1 - i0:] = a[i1 - 1]
-    return out
+    Inputs live in the evaluator, batch last and padded to ``Bp`` (B rounded up to a multiple of 8)
+    copies: write copies ``[..., :B]`` of ``q_r (3, Bp)`` (UAV positions), ``theta (L, Bp)`` (within
+    +-6 pi; the environment's are in [0, 2 pi]), ``W (M, N, Bp)`` complex128 (the beamformers are
+    ``sqrt(w_power) W``), ``w_power (Bp,)``, ``nlos (N, M, Bp)`` complex128 (g_N) and ``targets
+    (N + 1, 3, Bp)`` (the users, then the sensing target; ``link``'s at first; call `refresh` after
+    moving users), all float64 unless said, then call. The pads hold a valid slot (copy B - 1's link,
+    the UAV just off its BS). Every numpy loop runs along the copies, contiguous, on a multiple of 8
+    of them, so numpy takes the same (SIMD) path for every copy: a copy's numbers do not depend on B
+    or on its place in the batch, bit for bit.
 
-
-def _chunk_of(x, i0: int, i1: int, Cp: int):
-    """Rows i0..i1 (padded to Cp) of a per-slot (B, ...) array, batch moved last: (..., Cp);
-    constants (floats) come back as they are."""
-    if isinstance(x, float):
-        return x
-    x = _rows(x, i0, i1, Cp)
-    return x if x.ndim == 1 else x.T
-
-
-def _unbroadcast(x: np.ndarray, full: tuple[int, ...], shape: tuple[int, ...]) -> np.ndarray:
-    """x of shape `full`, constant along the axes that `shape` broadcasts: the `shape` part of it
-    (0-d as a numpy scalar, as numpy's reductions give it)."""
-    if shape != full:
-        lead = len(full) - len(shape)
-        ix = (0,) * lead + tuple(slice(0, 1) if s == 1 and f != 1 else slice(None)
-                                 for s, f in zip(shape, full[lead:]))
-        x = x[ix].copy()
-    return x[()] if x.ndim == 0 else x
-
-
-def _expj(x: np.ndarray) -> np.ndarray:
-    """exp(j x) by `_expj_table`, into a fresh array."""
-    return _expj_table(x, np.empty(x.shape, dtype=complex))
-
-
-class _SlotPlan:
-    """Everything `slot_objectives` needs, flattened to B slots (or kept constant where it is one)."""
-
-    __slots__ = ("B", "M", "N", "Lx", "Ly", "q_r", "q_b", "b_const", "q_t", "q_u", "u_const", "q_g",
-                 "g_const", "L0", "ib", "iru", "ibu", "eta", "theta", "W", "noise", "nlos_mode", "nlos",
-                 "bu_const", "rate", "G")
-
-
-def _bu_terms(q_u, q_b, L0, ibu, eta, M, phase):
-    """conj(E h_bu) (N, M, X) = scale_bu c1 conj(g_L) and the complex factor scale_bu c2 (N, 1, X) of
-    conj(g_N), for q_u (N, 3, X), q_b (3, X) (X = _PAD or C)."""
-    d = q_u - q_b
-    sq = d * d
-    d2 = sq[:, 0] + sq[:, 1] + sq[:, 2]  # (N, X)
-    kx = d[:, 0] * (np.pi / np.sqrt(d2))  # pi k_bu_x
-    z = phase(kx)  # exp(j pi k_x) = conj(g_L[1])
-    scale = np.sqrt(L0) * d2 ** (np.multiply(ibu, -0.25))
-    c1 = np.sqrt(np.divide(eta, np.add(eta, 1.0)))
-    c2 = np.sqrt(np.divide(1.0, np.add(eta, 1.0)))
-    los = np.empty((d.shape[0], M) + d2.shape[1:], dtype=complex)
-    los[:, 0] = scale * c1
-    for m in range(1, M):
-        np.multiply(los[:, m - 1], z, out=los[:, m])
-    f = (scale * c2)[:, None].astype(complex)
-    return los, f
-
-
-def _padded(C0: int) -> int:
-    """The number of slots a chunk of C0 slots is computed on."""
-    return max(_PAD, -(-C0 // _PAD) * _PAD)
-
-
-def _theta_phasors(pl: _SlotPlan, i0: int, i1: int, out: np.ndarray, ws: _Workspace) -> np.ndarray:
-    """exp(j theta) of slots i0..i1 (padded), as out[ly, lx, :] = exp(j theta[lx Ly + ly]): (Ly, Lx, C)."""
-    Ly, Lx, C = out.shape
-    th = ws("th", (Ly, Lx, C))
-    th[...] = _rows(pl.theta, i0, i1, C).reshape(C, Lx, Ly).T
-    return _expj_table(th, out, ws)
-
-
-def _slot_chunk(pl: _SlotPlan, i0: int, i1: int, xy: np.ndarray | None, VT: np.ndarray | None = None) -> None:
-    """R^U and G of slots i0..i1 into pl.rate, pl.G. All arrays batch-last: (..., C). ``xy``: the
-    chunk's NLoS normals (C0, N, M, 2) if drawn; ``VT``: its `_theta_phasors` if already computed.
-
-    A slot's numbers depend on that slot's inputs only, bit for bit: every elementwise op runs along
-    the slot axis, contiguous, on a multiple of _PAD slots (a short chunk is padded by repeating its
-    last slot), so numpy takes the same SIMD path for every slot whatever the batch size or position.
+    ``link``: a `LinkParams` whose parameters broadcast to (B,); ``noise_power``: sigma^2, (B,) or a
+    scalar; N is that of ``link.q_u``.
     """
-    C0 = i1 - i0
-    C = _padded(C0)
-    M, N, Lx, Ly = pl.M, pl.N, pl.Lx, pl.Ly
-    L, T = Lx * Ly, N + 1
-    w = _workspace()
-    q_r = _chunk_of(pl.q_r, i0, i1, C)  # (3, C)
-    q_b = pl.q_b if pl.b_const else _chunk_of(pl.q_b, i0, i1, C)  # (3, 1) or (3, C)
-    L0, ib, iru = (_chunk_of(x, i0, i1, C) for x in (pl.L0, pl.ib, pl.iru))
 
-    # Geometry: D[0] = q_r - q_b (BS -> IRS), D[1 + t] = q_t - q_r (IRS -> user t, then the target).
-    D = w("D", (T + 1, 3, C))
-    np.subtract(q_r, q_b, out=D[0])
-    q_t = pl.q_t  # (T, 3, 1): users, then the target
-    if q_t is None:  # users or target per slot
-        q_t = w("qt", (T, 3, C))
-        q_t[:N] = pl.q_u if pl.u_const else _rows(pl.q_u, i0, i1, C).transpose(1, 2, 0)
-        q_t[N] = pl.q_g if pl.g_const else _chunk_of(pl.q_g, i0, i1, C)
-    np.subtract(q_t, q_r, out=D[1:])
-    sq = np.multiply(D, D, out=w("sq", D.shape))
-    d2 = np.add(sq[:, 0], sq[:, 1], out=w("d2", (T + 1, C)))
-    d2 += sq[:, 2]  # squared distances
-    ip = np.sqrt(d2, out=w("ip", (T + 1, C)))
-    np.divide(np.pi, ip, out=ip)
-    kp = np.multiply(D[:, :2], ip[:, None], out=sq[:, :2])  # pi k_x, pi k_y
+    def __init__(self, link: LinkParams, noise_power: float | np.ndarray, batch: int):
+        p = LinkParams.of(link)
+        B = int(batch)
+        Bp = _padded(B)
+        self.B, self.Bp, self.M, self.Lx, self.Ly = B, Bp, p.M, p.Lx, p.Ly
+        N = self.N = np.shape(p.q_u)[-2]
+        per = lambda x, tail=(): _per_copy(x, B, Bp, tail)  # noqa: E731
+        self.q_b = per(p.q_b, (3,))  # (3, Bp)
+        self.L0 = per(p.L0)
+        self.sqrt_L0 = np.sqrt(self.L0)
+        self.iota_bu = per(p.iota_bu)
+        eta = per(p.rician)
+        self.c_los, self.c_nlos = np.sqrt(eta / (eta + 1)), np.sqrt(1 / (eta + 1))
+        self.noise = per(noise_power)
+        # d^2 ** expo: the amplitudes d_br^(-iota_br / 2), then d_ru_n^(-iota_ru / 2) (Eqs. 2, 4); (N + 1, Bp).
+        self.expo = np.empty((1 + N, Bp))
+        self.expo[0] = -0.25 * per(p.iota_br)
+        self.expo[1:] = -0.25 * per(p.iota_ru)
+        # Inputs, every copy (pads included) a valid slot until written; theta is a view of the phases.
+        T, L, M = N + 1, self.Lx * self.Ly, self.M
+        self.targets = np.empty((T, 3, Bp))
+        self.targets[:N] = per(p.q_u, (N, 3))
+        self.targets[N] = per(p.q_g, (3,))
+        self.q_r = self.q_b + np.array([[0.5], [0.25], [1.0]])
+        self._ph = np.zeros((2 * T + 1 + L, Bp))
+        self.theta = self._ph[2 * T + 1:]
+        self.W = np.ones((M, N, Bp), dtype=complex)
+        self.w_power = np.ones(Bp)
+        self.nlos = np.zeros((N, M, Bp), dtype=complex)
+        # Scratch arrays reused call after call (the results are fresh arrays).
+        self._D = np.empty((T + 1, 3, Bp))
+        # Phasors: EZ[1] = exp(j phases) (2T + 1 + L, Bp); EZ[m, :2T + 1] = their powers m (Z).
+        self._EZ = np.empty((max(self.Lx, self.Ly, M, 2), 2 * T + 1 + L, Bp), dtype=complex)
+        self._EZ[0] = 1.0
+        self._A = np.empty((T, self.Ly, Bp), dtype=complex)
+        self._R = np.empty((T, M, Bp), dtype=complex)
+        self._Y = np.empty((T, N, Bp), dtype=complex)
+        self.refresh()
 
-    # The geometric phases: for each t pi (k_t + k_br) in x and y, then pi k_br_x; their phasors.
-    ang = w("ang", (2 * T + 1, C))
-    np.add(kp[1:], kp[0], out=ang[:2 * T].reshape(T, 2, C))
-    ang[2 * T] = kp[0, 0]
-    P = _expj_table(ang, w("P", ang.shape, complex), w)
-    WXY = P[:2 * T].reshape(T, 2, C)
-    wx, wy = WXY[:, 0], WXY[:, 1]  # (T, C): the x and y steps of conj(a_t) * alpha_br
-    zc = P[2 * T]  # conj(alpha_b[1])
-    if VT is None:
-        VT = _theta_phasors(pl, i0, i1, w("V", (Ly, Lx, C), complex), w)
+    def refresh(self) -> None:
+        """Recompute the direct links of the users in ``targets[:N]`` (Eq. 1): ``conj(h_bu) = los + f
+        conj(g_N)`` with ``los (N, M, Bp)`` complex128, ``sqrt(L0/d^iota_bu) sqrt(eta/(eta+1)) conj(g_L)``,
+        and ``f (N, 1, Bp)`` float64, ``sqrt(L0/d^iota_bu) sqrt(1/(eta+1))``."""
+        d = self.targets[:self.N] - self.q_b  # (N, 3, Bp)
+        dist = np.sqrt(np.add.reduce(d * d, axis=1))  # (N, Bp)
+        scale = np.sqrt(self.L0 / dist ** self.iota_bu)  # as `channels` computes it
+        z = _expj(np.pi * (d[:, 0] / dist))  # conj(g_L[1]) = exp(j pi k_x)
+        los = np.empty((self.N, self.M, self.Bp), dtype=complex)
+        los[:, 0] = scale * self.c_los
+        for m in range(1, self.M):
+            np.multiply(los[:, m - 1], z, out=los[:, m])
+        self._los, self._f = los, (scale * self.c_nlos)[:, None, :]
 
-    # S_t = sum_l conj(a_t,l) v_l alpha_br_l = sum_lx wx^lx sum_ly wy^ly V[lx, ly], by Horner (T, C).
-    if Ly == 1:
-        Q = np.broadcast_to(VT[0], (T, Lx, C))
-    else:
-        Q = np.multiply(VT[Ly - 1], wy[:, None], out=w("Q", (T, Lx, C), complex))
-        for ly in range(Ly - 2, -1, -1):
-            Q += VT[ly]
-            if ly:
-                Q *= wy[:, None]
-    if Lx == 1:
-        S = Q[:, 0]
-    else:
-        S = np.multiply(Q[:, Lx - 1], wx, out=w("S", (T, C), complex))
-        for lx in range(Lx - 2, -1, -1):
-            S += Q[:, lx]
-            if lx:
-                S *= wx
-
-    # y_i = alpha_b^H w_i (N, C), by Horner in conj(alpha_b[1]).
-    Wc = w("W", (M, N, C), complex)
-    Wc[...] = _rows(pl.W, i0, i1, C).transpose(1, 2, 0)
-    if M == 1:
-        y = Wc[0]
-    else:
-        y = np.multiply(Wc[M - 1], zc, out=w("y", (N, C), complex))
-        for m in range(M - 2, -1, -1):
-            y += Wc[m]
-            if m:
-                y *= zc
-
-    # Path gains: pw_br = d_br^(-iota_br / 2), pw_ru[n] = d_ru_n^(-iota_ru / 2).
-    pw = w("pw", (T, C))
-    if isinstance(ib, float) and isinstance(iru, float) and ib == iru:
-        np.power(d2[:T], -0.25 * ib, out=pw)
-    else:
-        np.power(d2[0], np.multiply(ib, -0.25), out=pw[0])
-        np.power(d2[1:T], np.multiply(iru, -0.25), out=pw[1:])
-    pw_br, pw_ru = pw[0], pw[1:]
-
-    # G = beta_br |S_target|^2 sum_i |y_i|^2.
-    t2 = w("t2", (N, 2 * C))
-    yv = np.multiply(y.view(float), y.view(float), out=t2)
-    yy = yv.sum(axis=0, out=w("yy", (2 * C,)))
-    sg = S[N].view(float)
-    sg = np.multiply(sg, sg, out=t2[0])
-    G = np.multiply(pw_br, pw_br, out=w("G", (C,)))
-    G *= L0
-    c1 = w("c1", (C,))
-    G *= np.add(sg[0::2], sg[1::2], out=c1)
-    G *= np.add(yy[0::2], yy[1::2], out=c1)
-    pl.G[i0:i1] = G[:C0]
-
-    # Direct rows conj(h_bu) (N, M, C).
-    if pl.bu_const is not None:
-        los, f = pl.bu_const
-    else:
-        q_u = pl.q_u if pl.u_const else _rows(pl.q_u, i0, i1, C).transpose(1, 2, 0)
-        los, f = _bu_terms(q_u, q_b, L0, _chunk_of(pl.ibu, i0, i1, C), _chunk_of(pl.eta, i0, i1, C), M,
-                           _expj)
-    if pl.nlos_mode is None:
-        hc = los
-    else:
-        g = _rows(xy.view(complex)[..., 0] if pl.nlos_mode == "xy" else pl.nlos[i0:i1], 0, C0, C)  # (C, N, M)
-        hc = np.conjugate(g.transpose(1, 2, 0), out=w("hc", (N, M, C), complex))
-        if pl.nlos_mode == "xy":
-            hc *= np.sqrt(0.5)  # (x - j y) / sqrt(2): conj(draw_nlos) exactly
-        hc *= f
-        hc += los
-
-    # HW[n, i] = conj(h_bu_n) w_i + sqrt(beta_br) sqrt(L0 / d_ru_n^iota_ru) S_n y_i.
-    HW = np.multiply(hc[:, 0, None], Wc[None, 0], out=w("HW", (N, N, C), complex))
-    tmp = w("tmp", (N, N, C), complex)
-    for m in range(1, M):
-        np.multiply(hc[:, m, None], Wc[None, m], out=tmp)
-        HW += tmp
-    a = np.multiply(pw_ru, pw_br, out=w("a", (N, C)))
-    a *= L0
-    aS = np.multiply(S[:N], a, out=w("aS", (N, C), complex))
-    np.multiply(aS[:, None], y[None], out=tmp)
-    HW += tmp
-
-    # SINR and R^U.
-    hv = HW.view(float)
-    np.multiply(hv, hv, out=hv)
-    Pw = np.add(hv[..., 0::2], hv[..., 1::2], out=w("Pw", (N, N, C)))  # |h~_n w_i|^2
-    sig = Pw.reshape(N * N, C)[:: N + 1]
-    den = Pw.sum(axis=1, out=w("den", (N, C)))
-    den -= sig
-    den += _chunk_of(pl.noise, i0, i1, C)
-    np.divide(sig, den, out=den)
-    den += 1.0
-    np.log2(den, out=den)
-    pl.rate[i0:i1] = den.sum(axis=0, out=w("R", (C,)))[:C0]
+    def __call__(self, nlos: bool = True, w_power: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """``(R^U (B,), G (B,))``, float64, of the inputs (class docstring); ``nlos=False``: the LoS mean
+        of the direct links (``self.nlos`` unused); ``w_power=False``: beamformers ``W`` (no scale)."""
+        N, M, Lx, Ly, B, Bp = self.N, self.M, self.Lx, self.Ly, self.B, self.Bp
+        T = N + 1
+        add, mul = np.add, np.multiply
+        # Geometry: D[0] = q_r - q_b (BS -> IRS), D[1 + t] = q_t - q_r (IRS -> user t, then target).
+        D = self._D
+        np.subtract(self.q_r, self.q_b, out=D[0])
+        np.subtract(self.targets, self.q_r, out=D[1:])
+        d2 = add.reduce(mul(D, D), axis=1)  # (T + 1, Bp) squared distances
+        ip = np.sqrt(d2)
+        np.divide(_PI, ip, out=ip)
+        kp = mul(D[:, :2], ip[:, None])  # (T + 1, 2, Bp): pi k_x, pi k_y
+        # Phases: pi (k_t + k_br) in x and y for each t, pi k_br_x (alpha_b), then theta; their phasors.
+        ph = self._ph
+        add(kp[1:], kp[0], out=ph[:2 * T].reshape(T, 2, Bp))
+        ph[2 * T] = kp[0, 0]
+        EZ = self._EZ
+        E = _expj(ph, out=EZ[1])
+        # Powers z^0..z^(Lp - 1) of the 2T + 1 geometric phasors: the UPA's x and y steps, conj(alpha_b).
+        Z = EZ[:, :2 * T + 1]  # (Lp, 2T + 1, Bp); Z[0] = 1, Z[1] = E[:2T + 1]
+        for m in range(2, len(Z)):
+            mul(Z[m - 1], Z[1], out=Z[m])
+        ab_c = Z[:M, 2 * T]  # conj(alpha_b) (M, Bp)
+        # S_t = sum_lx zx_t^lx sum_ly zy_t^ly e^{j theta[lx Ly + ly]} (T, Bp): A = Zx^T V copy by copy,
+        # then S_t = sum_ly A[t, ly] zy_t^ly. (matmul on these strides runs numpy's own loop per copy.)
+        V = E[2 * T + 1:].reshape(Lx, Ly, Bp).transpose(2, 0, 1)  # (Bp, Lx, Ly)
+        A = self._A
+        np.matmul(Z[:Lx, 0:2 * T:2].transpose(2, 1, 0), V, out=A.transpose(2, 0, 1))  # A (T, Ly, Bp)
+        S = add.reduce(mul(A, Z[:Ly, 1:2 * T:2].transpose(1, 0, 2), out=A), axis=1)
+        # Amplitudes: amp[0] = d_br^(-iota_br/2), amp[1 + n] = d_ru_n^(-iota_ru/2) (Eqs. 2, 4).
+        amp = np.power(d2[:T], self.expo)
+        sb = mul(self.sqrt_L0, amp[0])  # sqrt(beta_br)
+        # Rows (T, M, Bp): h~_n = conj(h_bu_n) + sqrt(beta_br) s_n S_n conj(alpha_b) (Eq. 7), then the
+        # sensing row sqrt(beta_br) S_g conj(alpha_b), whose products with W are b^H Phi H_br w_i (Eq. 14).
+        R = self._R
+        Ru = R[:N]
+        if nlos:
+            np.conjugate(self.nlos, out=Ru)
+            Ru *= self._f
+            Ru += self._los
+        else:
+            Ru[...] = self._los
+        aS = mul(amp[1:], mul(self.L0, amp[0]))  # sqrt(beta_br) s_n = L0 d_br^(-iota_br/2) d_ru_n^(-iota_ru/2)
+        aS = mul(S[:N], aS)
+        Ru += mul(aS[:, None], ab_c)
+        mul(ab_c, mul(S[N], sb), out=R[N])
+        Y = self._Y
+        np.matmul(R.transpose(2, 0, 1), self.W.transpose(2, 0, 1), out=Y.transpose(2, 0, 1))
+        Y = Y.view(float)  # (T, N, 2 Bp): h~_n w_i, then b^H Phi H_br w_i, as (re, im)
+        mul(Y, Y, out=Y)
+        P = add(Y[..., 0::2], Y[..., 1::2])  # (T, N, Bp): |h~_n w_i|^2, then |b^H Phi H_br w_i|^2
+        if w_power:
+            P *= self.w_power
+        # SINR (Eq. 11) and R^U (Eq. 10); G = sum_i |b^H Phi H_br w_i|^2 (Eq. 14).
+        sig = P[:N].reshape(N * N, Bp)[::N + 1]  # the diagonal |h~_n w_n|^2 (N, Bp)
+        den = add.reduce(P[:N], axis=1)
+        den -= sig
+        den += self.noise
+        sinr = np.divide(sig, den, out=den)
+        sinr += _ONE
+        rate = add.reduce(np.log2(sinr, out=sinr), axis=0)
+        G = add.reduce(P[N], axis=0)
+        return rate[:B], G[:B]
 
 
-def _chunk_bounds(pl: _SlotPlan, i: int) -> tuple[int, int]:
-    return i * _CHUNK, min(pl.B, (i + 1) * _CHUNK)
-
-
-def _run_chunks(pl: _SlotPlan, nchunks: int, rng: np.random.Generator | None, threads: int | None) -> None:
-    """All chunks, in order. With 2+ threads, a helper thread makes each chunk's NLoS draw (``rng``:
-    in chunk order, so the stream of one big draw) and its exp(j theta) into a ring of buffers, while
-    the calling thread computes the rest. Both halves release the GIL in big numpy calls; more
-    threads would only fight the caller for the GIL (a chunk is ~100 numpy calls), so there are none."""
-    N, M, L = pl.N, pl.M, pl.Lx * pl.Ly
-    draw = rng is not None
-    if (threads is not None and int(threads) <= 1) or nchunks <= 1 or _CPUS == 1:
-        w = _workspace()
-        with np.errstate(invalid="ignore"):  # NaN phases (a UAV on the BS) give NaN, as np.exp does
-            for i in range(nchunks):
-                i0, i1 = _chunk_bounds(pl, i)
-                if draw:
-                    xy = rng.standard_normal(out=w("nlos", (i1 - i0, N, M, 2)))
-                else:
-                    xy = pl.nlos[i0:i1] if pl.nlos_mode == "xy" else None
-                _slot_chunk(pl, i0, i1, xy)
-        return
-    R = 3  # ring slots: the helper works up to two chunks ahead
-    w = _workspace()  # the caller's: it owns the ring for this call
-    ring_xy = w("ring_xy", (R, _CHUNK, N, M, 2)) if draw else None
-    ring_v = w("ring_v", (R, L * _padded(_CHUNK)), complex)
-    free = [threading.Semaphore(1) for _ in range(R)]
-    ready: queue.SimpleQueue = queue.SimpleQueue()
-    stop = threading.Event()
-
-    def produce() -> None:
-        w = _workspace()
-        try:
-            with np.errstate(invalid="ignore"):
-                for i in range(nchunks):
-                    s = i % R
-                    while not free[s].acquire(timeout=0.05):
-                        if stop.is_set():
-                            return
-                    if stop.is_set():
-                        return
-                    i0, i1 = _chunk_bounds(pl, i)
-                    if draw:
-                        rng.standard_normal(out=ring_xy[s, :i1 - i0])
-                    C = _padded(i1 - i0)
-                    _theta_phasors(pl, i0, i1, ring_v[s, :L * C].reshape(pl.Ly, pl.Lx, C), w)
-                    ready.put(i)
-        except BaseException as e:  # handed to the caller
-            ready.put(e)
-
-    fut = _pool(1).submit(produce)
-    try:
-        with np.errstate(invalid="ignore"):
-            for _ in range(nchunks):
-                i = ready.get()
-                if isinstance(i, BaseException):
-                    raise i
-                s = i % R
-                i0, i1 = _chunk_bounds(pl, i)
-                if draw:
-                    xy = ring_xy[s, :i1 - i0]
-                else:
-                    xy = pl.nlos[i0:i1] if pl.nlos_mode == "xy" else None
-                C = _padded(i1 - i0)
-                _slot_chunk(pl, i0, i1, xy, ring_v[s, :L * C].reshape(pl.Ly, pl.Lx, C))
-                free[s].release()
-    finally:
-        stop.set()
-        fut.result()
+_CHUNK = 4096  # slots per evaluator in `slot_objectives` (keeps its arrays in cache)
 
 
 def slot_objectives(
@@ -734,32 +562,21 @@ def slot_objectives(
     q_u: np.ndarray | None = None,
     q_g: np.ndarray | None = None,
     nlos: np.ndarray | None = None,
-    threads: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One slot's objectives ``(R^U, G)`` for a batch of slots, in one fused call: the fast path.
+    """One slot's objectives ``(R^U, G)`` for a batch of slots by `SlotEvaluator`, the environment's path.
 
-    Equals, to ~1e-13 relative (rounding only), and with the same shapes::
+    Equals, to ~1e-14 relative (rounding only)::
 
         ch = channels(scenario, q_r, rng, q_u=q_u, q_g=q_g, nlos=nlos)
         H = composite_channel(ch.h_bu, ch.h_ru, theta, ch.H_br)
         rate, G = sum_rate(H, W, noise_power), beampattern_gain(ch.b, theta, ch.H_br, W)
 
-    including the random numbers: with ``rng`` and no ``nlos`` it draws exactly what `channels`
-    draws (the standard-normal stream of one draw of shape ``batch + (N, M, 2)``, in order), so a
-    seeded call gives the composition's numbers and leaves ``rng`` in the same state. ``noise_power``
-    defaults to the scenario's sigma^2 (give it for a `LinkParams`). Arguments as in `channels`,
-    `composite_channel` and `sinr`: ``q_r (..., 3)``, ``theta (..., L)``, ``W (..., M, N)``.
-
-    A slot's result depends on that slot's inputs only, bit for bit (not on the batch size or the
-    slot's position in it), so a batch equals the same slots evaluated one at a time exactly.
-
-    How: it never forms H_br (rank one: ``h_ru^H Phi H_br = sqrt(beta) (h_ru^H Phi alpha_br)
-    alpha_b^H``), sums the IRS terms of all users and the target by Horner's rule over the UPA's x
-    and y steps, computes exp(j x) by table, works batch-last in chunks of `_CHUNK` slots with
-    reused scratch arrays, and, given 2+ ``threads`` (default: the usable cores), makes the chunks'
-    NLoS draws and exp(j theta) in a helper thread while the calling thread computes the rest.
-    For a handful of slots (< ~16) the composition is as fast; from ~100 slots this is several
-    times faster, and ~5x at 100k slots on 2 cores.
+    including the random numbers: with ``rng`` and no ``nlos`` it draws ``draw_nlos(rng, batch + (N, M))``
+    as `channels` does. Arguments as in `channels`, `composite_channel` and `sinr`: ``q_r (..., 3)``,
+    ``theta (..., L)``, ``W (..., M, N)``, ``q_u (..., N, 3)``, ``q_g (..., 3)``, ``nlos (..., N, M)``;
+    ``noise_power`` defaults to the scenario's sigma^2 (give it for a `LinkParams`). Both results have the
+    broadcast batch shape of all the inputs, float64. A slot's result depends on that slot's inputs only,
+    bit for bit, so a batch equals its slots evaluated one at a time exactly.
     """
     p = LinkParams.of(scenario)
     if noise_power is None:
@@ -771,70 +588,35 @@ def slot_objectives(
     q_r = np.asarray(q_r, dtype=float)
     q_u = np.asarray(p.q_u if q_u is None else q_u, dtype=float)
     q_g = np.asarray(p.q_g if q_g is None else q_g, dtype=float)
-    theta = np.asarray(theta, dtype=float)
-    W = np.asarray(W)
-    noise_power = np.asarray(noise_power, dtype=float)
-    M, N, Lx, Ly = p.M, q_u.shape[-2], p.Lx, p.Ly
-    if theta.shape[-1:] != (Lx * Ly,) or W.shape[-2:] != (M, N):
-        raise ValueError(f"theta (..., {Lx * Ly}) and W (..., {M}, {N}) expected, got {theta.shape}, {W.shape}")
-
-    # The shapes of the composition (see `channels`, `composite_channel`, `sinr`, `beampattern_gain`).
-    pshape = np.broadcast_shapes(*(np.shape(x) for x in (p.L0, p.iota_bu, p.iota_br, p.iota_ru, p.rician)),
-                                 p.q_b.shape[:-1])
+    theta, W = np.asarray(theta, dtype=float), np.asarray(W, dtype=complex)
+    M, N, L = p.M, q_u.shape[-2], p.Lx * p.Ly
+    if theta.shape[-1:] != (L,) or W.shape[-2:] != (M, N):
+        raise ValueError(f"theta (..., {L}) and W (..., {M}, {N}) expected, got {theta.shape}, {W.shape}")
+    if theta.size and not np.abs(theta).max() <= _PHASE_BOUND:  # the evaluator's range (NaN stays NaN)
+        theta = np.mod(theta, 2 * np.pi)
     batch = np.broadcast_shapes(q_r.shape[:-1], q_u.shape[:-2], np.shape(p.L0))  # channels' batch
-    hbr = np.broadcast_shapes(q_r.shape[:-1], pshape)
-    rate_shape = np.broadcast_shapes(batch, hbr, q_u.shape[:-2], theta.shape[:-1], W.shape[:-2],
-                                     noise_power.shape)
-    gain_shape = np.broadcast_shapes(q_g.shape[:-1], q_r.shape[:-1], hbr, theta.shape[:-1], W.shape[:-2])
-    full = np.broadcast_shapes(rate_shape, gain_shape)
+    if nlos is None and rng is not None:
+        nlos = draw_nlos(rng, batch + (N, M))
+    params = (p.q_b, p.L0, p.iota_bu, p.iota_br, p.iota_ru, p.rician, noise_power)
+    full = np.broadcast_shapes(batch, theta.shape[:-1], W.shape[:-2], q_g.shape[:-1],
+                               *(np.shape(x)[:np.ndim(x) - (i == 0)] for i, x in enumerate(params)),
+                               () if nlos is None else np.shape(nlos)[:-2])
     B = math.prod(full)
-
-    pl = _SlotPlan()
-    pl.B, pl.M, pl.N, pl.Lx, pl.Ly = B, M, N, Lx, Ly
-    pl.q_r = _flat(q_r, full, (3,), B)
-    q_b = np.asarray(p.q_b, dtype=float)
-    pl.b_const = q_b.ndim == 1
-    pl.q_b = q_b[:, None] if pl.b_const else _flat(q_b, full, (3,), B)
-    pl.L0 = _per_slot(p.L0, full, B)
-    pl.ib = _per_slot(p.iota_br, full, B)
-    pl.iru = _per_slot(p.iota_ru, full, B)
-    pl.ibu = _per_slot(p.iota_bu, full, B)
-    pl.eta = _per_slot(p.rician, full, B)
-    pl.noise = _per_slot(noise_power, full, B)
-    pl.theta = _flat(theta, full, (Lx * Ly,), B)
-    pl.W = _flat(W, full, (M, N), B)
-    pl.u_const, pl.g_const = q_u.ndim == 2, q_g.ndim == 1
-    pl.q_u = q_u[..., None] if pl.u_const else _flat(q_u, full, (N, 3), B)
-    pl.q_g = q_g[:, None] if pl.g_const else _flat(q_g, full, (3,), B)
-    pl.q_t = np.concatenate([pl.q_u, pl.q_g[None]]) if pl.u_const and pl.g_const else None
-    params_const = pl.b_const and all(isinstance(x, float) for x in (pl.L0, pl.ibu, pl.eta))
-
-    # NLoS: drawn per chunk in order (same stream as one draw), or given / drawn up front when the
-    # channels' batch is smaller than the full one.
-    pl.nlos_mode, pl.nlos = None, None
-    draw_chunks = False
-    if nlos is not None:
-        g = np.asarray(nlos)
-        np.broadcast_shapes(g.shape, batch + (N, M))
-        pl.nlos_mode, pl.nlos = "c", _flat(g, full, (N, M), B)
-    elif rng is not None:
-        if batch == full:
-            pl.nlos_mode, draw_chunks = "xy", True
-        else:
-            xy_all = rng.standard_normal(batch + (N, M, 2))
-            pl.nlos_mode = "xy"
-            pl.nlos = np.ascontiguousarray(np.broadcast_to(xy_all, full + (N, M, 2)).reshape(B, N, M, 2))
-    pl.bu_const = None
-    if pl.u_const and params_const:  # the direct links' constant part, computed once (on _PAD equal
-        # slots, the way a chunk computes it per slot, so the numbers are the same bit for bit)
-        los, f = _bu_terms(np.repeat(pl.q_u, _PAD, axis=-1), np.repeat(pl.q_b, _PAD, axis=-1), pl.L0, pl.ibu,
-                           pl.eta, M, _expj)
-        pl.bu_const = (los[..., :1].copy(), f[..., :1].copy())
-
-    pl.rate = np.empty(B)
-    pl.G = np.empty(B)
-    nchunks = -(-B // _CHUNK)
-    _run_chunks(pl, nchunks, rng if draw_chunks else None, threads)
-    rate = _unbroadcast(pl.rate.reshape(full), full, rate_shape)
-    G = _unbroadcast(pl.G.reshape(full), full, gain_shape)
-    return rate, G
+    flat = lambda x, tail: np.broadcast_to(x, full + tail).reshape((B,) + tail)  # noqa: E731
+    q_r, q_u, q_g = flat(q_r, (3,)), flat(q_u, (N, 3)), flat(q_g, (3,))
+    theta, W = flat(theta, (L,)), flat(W, (M, N))
+    nlos = None if nlos is None else flat(np.asarray(nlos, dtype=complex), (N, M))
+    per = [flat(np.asarray(x, dtype=float), (3,) if i == 0 else ()) for i, x in enumerate(params)]
+    rate, G = np.empty(B), np.empty(B)
+    for i0 in range(0, B, _CHUNK):
+        s = slice(i0, min(B, i0 + _CHUNK))
+        n = s.stop - s.start
+        link = LinkParams(M, p.Lx, p.Ly, per[0][s], q_u[s], q_g[s], *(x[s] for x in per[1:6]))
+        ev = SlotEvaluator(link, per[6][s], n)
+        ev.q_r[:, :n] = q_r[s].T
+        ev.theta[:, :n] = theta[s].T
+        ev.W[..., :n] = W[s].transpose(1, 2, 0)
+        if nlos is not None:
+            ev.nlos[..., :n] = nlos[s].transpose(1, 2, 0)
+        rate[s], G[s] = ev(nlos=nlos is not None, w_power=False)
+    return rate.reshape(full), G.reshape(full)

@@ -5,6 +5,10 @@ scenario variants of the same shape (say P_max or the UAV altitude per copy), fo
 agents at once. Copy k seeded with s gives exactly the numbers of ``IRSISACEnv`` reset with seed s.
 All copies end together after T slots; the step after that resets them (Gymnasium's NEXT_STEP
 autoreset), or call `reset()` yourself.
+
+The copies' generators are the environment's own: `rng_states` / `set_rng_states` save and restore
+them (a checkpoint resumes exactly), and the MDP draws each copy's slots in blocks (`BatchMDP`'s
+``draw_ahead``: the same numbers, far fewer calls for many copies).
 """
 
 from __future__ import annotations
@@ -55,7 +59,7 @@ class BatchedIRSISACEnv(VectorEnv):
             if num_envs is not None and num_envs != len(scs):
                 raise ValueError(f"num_envs={num_envs} but {len(scs)} scenarios were given")
         self.scenarios = scs
-        self._mdp = BatchMDP(scs)
+        self._mdp = BatchMDP(scs, draw_ahead=True)
         self.num_envs = len(scs)
         self.vector_reward = vector_reward
         self.single_observation_space = observation_space(scs[0])
@@ -70,7 +74,27 @@ class BatchedIRSISACEnv(VectorEnv):
 
     @property
     def mdp(self) -> BatchMDP:
+        """The batch of MDPs stepped (state, decoding, `BatchMDP.peek_draws`)."""
         return self._mdp
+
+    @property
+    def needs_reset(self) -> bool:
+        """True before the first reset and once every copy has terminated: the next `step` only resets
+        (NEXT_STEP autoreset) and ignores its actions."""
+        return self._needs_reset
+
+    def rng_states(self) -> list[dict[str, Any]]:
+        """The ``bit_generator.state`` of every copy's generator, copy 0 first (JSON-serialisable dicts):
+        the state after exactly the draws made so far. Raises before the first `reset`."""
+        if self._rngs is None:
+            raise RuntimeError("call reset() before rng_states()")
+        return self._mdp.rng_states()
+
+    def set_rng_states(self, states: Sequence[dict[str, Any]]) -> None:
+        """Restore states from `rng_states` (copy 0 first), in place. Raises before the first `reset`."""
+        if self._rngs is None:
+            raise RuntimeError("call reset() before set_rng_states()")
+        self._mdp.set_rng_states(states)
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
         """Reset all copies. ``seed`` is an int (copy k gets seed + k, Gymnasium's convention) or one

@@ -11,25 +11,11 @@ from typing import Sequence
 import numpy as np
 
 from moisac import physics
+from moisac.mdp import decode_observation, encode_action  # encode_action: re-exported (it lived here)
 from moisac.scenario import Scenario
 from scipy.optimize import minimize_scalar
 
 __all__ = ["RandomPolicy", "SensingOptimalPolicy", "encode_action", "min_power_speed"]
-
-
-def encode_action(W: np.ndarray, theta: np.ndarray, v: np.ndarray, yaw: np.ndarray, v_max: float) -> np.ndarray:
-    """The inverse of `moisac.mdp.decode_action` up to the power normalisation of W.
-
-    W (..., M, N) is scaled so that its largest real or imaginary part is 1 (decoding restores full power).
-    """
-    W = np.asarray(W)
-    peak = np.maximum(np.abs(W.real).max(axis=(-2, -1)), np.abs(W.imag).max(axis=(-2, -1)))
-    Wn = W / np.where(peak > 0, peak, 1.0)[..., None, None]
-    flat = Wn.reshape(W.shape[:-2] + (-1,))
-    a_th = np.mod(theta, 2 * np.pi) / np.pi - 1.0
-    a_v = 2.0 * np.asarray(v) / v_max - 1.0
-    a_yaw = np.asarray(yaw) / np.pi
-    return np.clip(np.concatenate([flat.real, flat.imag, a_th, a_v[..., None], a_yaw[..., None]], axis=-1), -1, 1)
 
 
 def min_power_speed(scenario: Scenario) -> float:
@@ -40,15 +26,24 @@ def min_power_speed(scenario: Scenario) -> float:
 
 
 class RandomPolicy:
-    """Uniform actions in [-1, 1]: the paper's random method."""
+    """Uniform actions in [-1, 1]^A: the paper's random method.
 
-    def __init__(self, scenario: Scenario, seed: int | None = None):
-        self.dim = scenario.action_dim
+    One numpy generator (seeded `seed`) draws the whole batch, row after row: a call on B observations
+    returns ``rng.uniform(-1, 1, (B, A))``. The DRL runs' random method evaluates with this policy
+    (seed 0; `solvers.drl.agent.RandomAgent`). `scenario` is a Scenario (A = its action_dim) or the
+    action dimension A itself.
+    """
+
+    def __init__(self, scenario: Scenario | int, seed: int | None = None):
+        self.dim = int(scenario) if isinstance(scenario, (int, np.integer)) else scenario.action_dim
         self.rng = np.random.default_rng(seed)
 
+    def sample(self, n: int) -> np.ndarray:
+        """Actions (n, A) for a batch of n."""
+        return self.rng.uniform(-1.0, 1.0, size=(n, self.dim))
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.atleast_2d(obs)
-        return self.rng.uniform(-1.0, 1.0, size=(obs.shape[0], self.dim))
+        return self.sample(np.atleast_2d(obs).shape[0])
 
 
 class SensingOptimalPolicy:
@@ -75,10 +70,8 @@ class SensingOptimalPolicy:
         self.N = s0.N
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.atleast_2d(obs)
-        q_r = obs[:, 1:4] * self.scale
-        q_u = obs[:, 4:4 + 3 * self.N].reshape(-1, self.N, 3) * self.scale[:, None, :]
-        q_g = obs[:, 4 + 3 * self.N:7 + 3 * self.N] * self.scale
+        state = decode_observation(np.atleast_2d(obs), self.scs)
+        q_r, q_u, q_g = state["q_r"], state["q_u"], state["q_g"]
         delta = self.hover - q_r[:, :2]
         dist = np.linalg.norm(delta, axis=-1)
         v = np.minimum(self.v_star, dist / self.t_d)

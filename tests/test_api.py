@@ -1,30 +1,82 @@
-"""solvers.api: one row format for every family, with the per-slot bounds that no method can beat."""
+"""solvers.api: one typed, validated result for every family, with the per-slot bounds no method can beat."""
 
+import math
+
+import numpy as np
 import pytest
 
 from moisac import Scenario
 from solvers import api
 
+TINY = {"learning_starts": 2, "batch_size": 2, "hidden": 8, "f_min": 2}
+
 
 @pytest.mark.parametrize("method", ["random", "ddpg", "ao-greedy", "sensing-optimal"])
 def test_every_family_reports_metrics_below_its_per_slot_bounds(method, tmp_path):
     sc = Scenario().with_overrides({"horizon.slots": 4})
-    job = api.Job(method, (sc, sc), (0, 1), episodes=1, eval_episodes=1,
-                  hp={"learning_starts": 2, "batch_size": 2, "hidden": 8, "f_min": 2})
-    rows = api.run(job, tmp_path, progress=False)["eval"]
-    assert [r["seed"] for r in rows] == [0, 1]
+    job = api.Job(method, (sc, sc), (0, 1), episodes=1, eval_episodes=1, hp=TINY, trajectory=True)
+    res = api.run(job, tmp_path, progress=False)
+    assert isinstance(res, api.Result)
+    rows = res.eval
+    assert [r["seed"] for r in rows] == [0, 1] and [r["agent"] for r in rows] == [0, 1]
     for r in rows:
+        assert set(api.EVAL_FIELDS) <= set(r)
         assert 0 <= r["rate"] <= r["rate_bound"] + 1e-9
         assert r["gain_db"] <= r["gain_bound_db"] + 1e-9
+    # every method that flies one path per run returns it: start, then after each of the T slots
+    assert len(res.trajectories) == 2 and all(np.asarray(p).shape == (5, 3) for p in res.trajectories)
+    assert res.fronts is None
+    m = api.method(method)
+    assert bool(res.episodes) == m.trains and bool(res.eval_curve) == m.trains
 
 
 def test_sensing_optimum_reaches_the_gain_bound(tmp_path):
     """The closed form attains beta_br L^2 M P_max in every slot, so its G equals the bound."""
     sc = Scenario().with_overrides({"horizon.slots": 3})
-    (row,) = api.run(api.Job("sensing-optimal", (sc,), (0,), eval_episodes=1), tmp_path, progress=False)["eval"]
+    (row,) = api.run(api.Job("sensing-optimal", (sc,), (0,), eval_episodes=1), tmp_path, progress=False).eval
     assert row["gain_db"] == pytest.approx(row["gain_bound_db"], abs=1e-9)
+
+
+def test_trajectory_is_evaluation_episode_0(tmp_path):
+    """The path returned is the one evaluation episode 0 flew (the same episode as the first eval row's)."""
+    sc = Scenario().with_overrides({"horizon.slots": 3})
+    res = api.run(api.Job("sensing-optimal", (sc,), (4,), eval_episodes=1, trajectory=True), tmp_path, progress=False)
+    ep = api.policy_episode(api.Job("sensing-optimal", (sc,), (4,)), sc, api.eval_seed(4, 0))
+    np.testing.assert_array_equal(res.trajectories[0], np.vstack([ep["start"][None], ep["position"]]))
+    assert api.run(api.Job("sensing-optimal", (sc,), (4,), eval_episodes=1), tmp_path).trajectories is None
 
 
 def test_unknown_method_is_a_clear_error():
     with pytest.raises(KeyError, match="unknown method"):
         api.family("td3")
+    with pytest.raises(KeyError, match="unknown method"):
+        api.run(api.Job("td3", (Scenario(),), (0,)), "unused")
+
+
+def _row(k, seed, **kw):
+    return {"episode": 0, "agent": k, "seed": seed, **{m: 1.0 for m in api.METRICS}, **kw}
+
+
+@pytest.mark.parametrize("bad,match", [
+    (lambda: {"eval": []}, "evaluation rows"),
+    (lambda: {"eval": [{"agent": 0, "seed": 0, "rate": 1.0}]}, "lacks"),
+    (lambda: {"eval": [_row(0, 5)]}, "seed 0"),
+    (lambda: {"eval": [_row(0, 0, rate=math.nan)]}, "eval\\[0\\].rate"),
+    (lambda: {"eval": [_row(0, 0, gain_bound_db=math.inf)]}, "gain_bound_db"),
+    (lambda: {"eval": [_row(0, 0)], "fronts": [[[1.0, 2.0]]]}, "fronts"),
+    (lambda: {"eval": [_row(0, 0)], "trajectories": [[[0.0, 0.0, 0.0]]]}, "did not ask"),
+    (lambda: {"eval": [_row(0, 0)], "eval_curve": [_row(3, 0)]}, "agent 3"),
+])
+def test_run_validates_what_a_solver_returns(bad, match, monkeypatch):
+    """`api.run` checks the solver's Result against the job: one row per run in order, every column,
+    the objectives finite and nothing infinite, fronts and trajectories of the right shape."""
+    import dataclasses
+
+    out = bad()
+    toy = dataclasses.replace(api.method("sensing-optimal"), name="toy", solve=lambda job, o, p: api.Result(**out))
+    monkeypatch.setitem(api.REGISTRY, "toy", toy)
+    with pytest.raises(api.InvalidResult, match=match):
+        api.run(api.Job("toy", (Scenario(),), (0,)), "unused")
+    NaN_ok = api.Result(eval=[_row(0, 0, **{"return": math.nan, "rate_bound": math.nan})])
+    monkeypatch.setitem(api.REGISTRY, "toy", dataclasses.replace(toy, solve=lambda job, o, p: NaN_ok))
+    assert api.run(api.Job("toy", (Scenario(),), (0,)), "unused") is NaN_ok  # a metric it cannot measure: NaN

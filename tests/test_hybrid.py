@@ -53,7 +53,7 @@ def test_spaces_and_api():
         for o in obs:
             check_obs(o, env.single_observation_space, "reset")
     assert obs.shape == (2, BASE.obs_dim) and set(info) == {"position"}
-    assert env._rngs is env.env._rngs and len(env._rngs) == 2
+    assert env.rng_states() == env.env.rng_states() and len(env.rng_states()) == 2
     assert env.mdp is env.env.mdp
     _, info_plain = plain.reset(seed=3)
     plain_keys = set(plain.step(plain.action_space.sample())[4])

@@ -114,7 +114,9 @@ def test_schema_error_from_the_command_line_has_no_traceback(tmp_path):
 
 
 def test_every_study_file_validates_and_quick_is_small():
-    files = sorted((ROOT / "studies").glob("*.toml"))
+    from moisac.runner.schema import study_files
+
+    files = study_files(ROOT / "studies")
     names = {f.stem for f in files}
     assert {"fig3_methods", "fig4a_learning_rate", "fig4b_noise_schedule", "fig5_convergence", "fig6_power",
             "fig7_height", "fig8_antennas", "fig9_weights", "fig10_trajectory", "pareto"} <= names
@@ -186,7 +188,7 @@ def test_hash_is_stable_and_sensitive(tmp_path, monkeypatch):
     assert all(a.key != b.key for a, b in zip(ddpg, other[:len(ddpg)]))
     assert [r.key for r in other[len(ddpg):]] == keys[len(ddpg):]  # sensing-optimal has no hyperparameters
     cfg = json.loads(ddpg[0].config)
-    assert cfg["version"] == expand_mod.code_version("drl") and cfg["hp"]["hidden"] == 8 and cfg["seed"] == 0
+    assert cfg["version"] == expand_mod.code_version("ddpg") and cfg["hp"]["hidden"] == 8 and cfg["seed"] == 0
     monkeypatch.setattr(expand_mod, "code_version", lambda fam: "changed")
     assert not set(keys) & {r.key for r in expand(spec)}
 
@@ -458,3 +460,74 @@ def test_results_of_an_older_code_version_are_used_only_when_asked(tmp_path, mon
     assert "--stale" in capsys.readouterr().err
     assert main(["study", "plot", str(f), "--cache", str(cache), "--out", str(tmp_path / "figs"), "--stale"]) == 0
     assert (tmp_path / "figs" / "tiny.pdf").is_file()
+
+
+# ----------------------------------------------------------------------------------------------
+# Shared profiles (studies/profiles.toml) and extends
+# ----------------------------------------------------------------------------------------------
+
+SHARED = """
+[quick]
+hp = { hidden = 8, learning_starts = 4, batch_size = 4, buffer_size = 200, f_min = 4, diffusion_steps = 2 }
+[paper]
+run = { episodes = 4500 }
+"""
+
+NO_PROFILES = BASE[:BASE.index("[profiles.quick]")]
+
+
+def test_shared_profiles_equal_the_pasted_ones(tmp_path):
+    """A study that takes its profiles from profiles.toml beside it resolves to the same spec (and the
+    same keys) as one that pastes them; its own [profiles.<name>] is merged over the shared one."""
+    pasted = load_study(write(tmp_path, BASE))
+    shared_dir = tmp_path / "shared"
+    shared_dir.mkdir()
+    (shared_dir / "profiles.toml").write_text(textwrap.dedent(SHARED))
+    f = write(shared_dir, NO_PROFILES)
+    st = load_study(f)
+    assert st.profiles == ("quick", "paper")
+    for p in ("quick", "paper"):
+        a, b = pasted.spec(p), st.spec(p)
+        assert {**vars(a), "path": ""} == {**vars(b), "path": ""}
+        assert [r.key for r in expand(a)] == [r.key for r in expand(b)]
+    # a study's own profile of a shared name is merged over it; extends starts a new one from another
+    f.write_text(f.read_text() + '[profiles.quick]\nhp = { hidden = 16 }\n[profiles.long]\nextends = "quick"\n'
+                                 'run = { episodes = 20 }\nseeds = [5]\n')
+    st = load_study(f)
+    assert st.profiles == ("quick", "paper", "long")
+    q, long = st.spec("quick"), st.spec("long")
+    assert q.hp["hidden"] == 16 and q.hp["batch_size"] == 4 and q.run["episodes"] == 2
+    assert long.hp == q.hp and long.run["episodes"] == 20 and long.run["eval_episodes"] == 1 and long.seeds == (5,)
+    # the shared file is not a study: reproduce and the study list skip it
+    from moisac.runner.schema import study_files
+
+    assert study_files(shared_dir) == [f]
+
+
+@pytest.mark.parametrize("shared,extra,key,where", [
+    (SHARED.replace("hidden = 8", "hiden = 8"), "", "quick.hp.hiden", "profiles.toml"),
+    (SHARED.replace("episodes = 4500", "episodes = 0"), "", "paper.run.episodes", "profiles.toml"),
+    (SHARED, '[profiles.quick]\nhp = { hiden = 8 }\n', "profiles.quick.hp.hiden", "tiny.toml"),
+    (SHARED, '[profiles.long]\nextends = "quik"\n', "profiles.long.extends", "tiny.toml"),
+    (SHARED, '[profiles.a]\nextends = "b"\n[profiles.b]\nextends = "a"\n', "extends", "tiny.toml"),
+])
+def test_bad_shared_profiles_name_their_file_and_key(shared, extra, key, where, tmp_path, capsys):
+    (tmp_path / "profiles.toml").write_text(textwrap.dedent(shared))
+    f = write(tmp_path, NO_PROFILES + extra)
+    assert main(["study", "run", str(f), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert key in err and where in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert main(["study", "run", str(tmp_path / "profiles.toml"), "--dry-run"]) == 2
+    assert "shared profiles" in capsys.readouterr().err
+
+
+def test_the_repository_studies_share_their_profiles():
+    """quick, paper and converge are defined once (studies/profiles.toml), not pasted into each study."""
+    from moisac.runner.schema import study_files
+
+    shared = (ROOT / "studies" / "profiles.toml").read_text()
+    assert all(f"[{p}]" in shared for p in ("quick", "paper", "converge"))
+    for f in study_files(ROOT / "studies"):
+        st = load_study(f)
+        assert {"quick", "paper", "converge"} <= set(st.profiles), f
+        assert "episodes = 4500" not in f.read_text() and "hidden = 64" not in f.read_text(), f

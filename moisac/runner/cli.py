@@ -31,7 +31,8 @@ _STALE = ("also use results of an older code version for runs not done under the
 
 
 def _common(p: argparse.ArgumentParser, cache: bool = True) -> None:
-    p.add_argument("--profile", default="quick", help="profile of the study file: quick (default) or paper")
+    p.add_argument("--profile", default="quick",
+                   help="profile of the study file: quick (default), paper, converge (studies/profiles.toml) or its own")
     if cache:
         p.add_argument("--cache", default=None, metavar="DIR",
                        help="cache folder of this study (default results/<study name>)")
@@ -125,9 +126,10 @@ def _cmd_run(args) -> int:
 
         for jp in plans:
             extra = ""
-            if api.conditioned(jp.method) or jp.family == "reference":  # one agent / search serves every weight
+            m = api.method(jp.method)
+            if m.answers_all_weights:  # one agent / search serves every weight
                 units = len(api.units(jp.job())[0])
-                extra = f"  ({units} {'trained agent' if jp.family == 'drl' else 'search'}{'s' * (units > 1)} "\
+                extra = f"  ({units} {'trained agent' if m.trains else 'search'}{'s' * (units > 1)} "\
                         "for every weight)"
             print(f"  job {jp.key}  {jp.method:<16} K={len(jp.runs):<3} episodes={jp.runs[0].episodes:<5} "
                   f"T={jp.runs[0].scenario.horizon.slots}{extra}")
@@ -220,16 +222,16 @@ def _cmd_reproduce(args) -> int:
     from tqdm.auto import tqdm
 
     from .plots import plot_study
-    from .schema import load_study, studies_dir
+    from .schema import load_study, studies_dir, study_files
 
     _check_exec(args)
     folder = Path(args.studies) if args.studies else (Path("studies") if Path("studies").is_dir() else studies_dir())
-    files = sorted(folder.glob("*.toml"))
+    files = study_files(folder)
     if args.only:
         files = [f for f in files if f.stem in args.only]
         missing = set(args.only) - {f.stem for f in files}
         if missing:
-            raise ConfigError("--only", sorted(missing)[0], f"a study in {folder}: {[f.stem for f in sorted(folder.glob('*.toml'))]}")
+            raise ConfigError("--only", sorted(missing)[0], f"a study in {folder}: {[f.stem for f in study_files(folder)]}")
     if not files:
         raise ConfigError("--studies", str(folder), "a folder holding study files (*.toml)")
     specs = [load_study(f).spec(args.profile) for f in files]  # every file is checked before anything runs

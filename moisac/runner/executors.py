@@ -1,17 +1,20 @@
 """Where jobs run: in this process, on a local process pool, or on a Ray cluster.
 
 Every backend runs the same function, `execute_job(payload)`, which calls `solvers.api.run` for one
-batched job in its own directory and returns everything the runner stores (rows, the DRL evaluation
-curve, UAV trajectories when asked) as plain data. The runner, in the main process, writes what comes
-back; workers write nothing but the solver's own files (DRL checkpoints, so a killed job resumes).
+batched job in its own directory and returns everything the runner stores (the `solvers.api.Result`
+as plain data: rows, the evaluation curve, UAV trajectories when the job asks for them, fronts). The
+runner, in the main process, writes what comes back; workers write nothing but the solver's own files
+(DRL checkpoints, so a killed job resumes).
 """
 
 from __future__ import annotations
 
-import csv
 import os
+import time
 from pathlib import Path
 from typing import Any, Iterator
+
+from solvers import api
 
 __all__ = ["execute_job", "make_executor", "InlineExecutor", "PoolExecutor", "RayExecutor"]
 
@@ -25,72 +28,14 @@ def _limit_threads(threads: int | None) -> None:
         torch.set_num_threads(threads)
 
 
-def _read_eval_csv(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        return []
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    ints = ("episode", "agent", "seed")
-    return [{k: (int(v) if k in ints else float(v)) for k, v in r.items()} for r in rows]
-
-
-def _trajectories(job, out: Path) -> list[list[list[float]]]:
-    """UAV positions (start, then after each slot) of evaluation episode 0 of every agent."""
-    import numpy as np
-
-    from solvers import api
-
-    fam = api.family(job.method)
-    seeds = [api.eval_seed(s, 0) for s in job.seeds]
-    paths = []
-    if fam == "reference" or api.conditioned(job.method):
-        return [None] * len(job.seeds)  # a front or a weight-conditioned agent: no single flight per run
-    if fam == "drl":
-        from solvers.drl.train import load_agent, rollout
-
-        spec, agent = load_agent(out, device=job.device)
-        r = rollout(agent, spec, seeds=seeds)
-        for k in range(len(job.seeds)):
-            paths.append(np.vstack([r["start"][k][None], r["position"][:, k]]).tolist())
-    elif fam == "convex":
-        from solvers.convex import run_episode
-
-        for sc, s in zip(job.scenarios, seeds):
-            ep = run_episode(job.method, sc, s, channel_knowledge=job.knowledge)
-            paths.append(np.vstack([ep["start"][None], ep["position"]]).tolist())
-    else:
-        from moisac.env import IRSISACEnv
-        from solvers.heuristic import SensingOptimalPolicy
-
-        for sc, s in zip(job.scenarios, seeds):
-            env, pol = IRSISACEnv(sc), SensingOptimalPolicy(sc)
-            obs, info = env.reset(seed=s)
-            pos = [np.asarray(info["position"], float)]
-            for _ in range(sc.horizon.slots):
-                obs, _, _, _, info = env.step(pol(obs)[0].astype(np.float32))
-                pos.append(np.asarray(info["position"], float))
-            paths.append(np.array(pos).tolist())
-    return paths
-
-
 def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
-    """Run one batched job (payload: job, out, runs, trajectory, threads, progress); return its data."""
-    from solvers import api
-
-    import time
-
+    """Run one batched job (payload: job, out, runs, threads, progress); return its data."""
     _limit_threads(payload.get("threads"))
     job, out = payload["job"], Path(payload["out"])
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     res = api.run(job, out, progress=payload.get("progress", False))
-    wall = time.perf_counter() - t0
-    data = {"runs": list(payload["runs"]), "method": job.method, "episodes": res["episodes"], "eval": res["eval"],
-            "eval_curve": (res["eval_curve"] if "eval_curve" in res else
-                           _read_eval_csv(out / "eval.csv") if api.family(job.method) == "drl" else []),
-            "trajectories": _trajectories(job, out) if payload.get("trajectory") else None,
-            "fronts": res.get("fronts"), "wall_s": wall}
-    return data
+    return {"runs": list(payload["runs"]), "method": job.method, **res.to_dict(), "wall_s": time.perf_counter() - t0}
 
 
 # ----------------------------------------------------------------------------------------------

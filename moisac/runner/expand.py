@@ -1,24 +1,27 @@
 """From a `Spec` to runs (one method, one sweep point, one seed, fully resolved and hashed) and from
 runs to batched jobs (runs of one shape that go as one `solvers.api.Job`).
 
-The key of a run is the SHA-256 (first 16 hex digits) of the canonical JSON of its resolved config:
+Everything about a method comes from its record in `solvers.api.REGISTRY`. The key of a run is the
+SHA-256 (first 16 hex digits) of the canonical JSON of its resolved config:
 
-    {"format", "method", "family", "version", "scenario" (Scenario.to_dict() with the preset's own
+    {"format", "method", "family", "version", "scenario" (Scenario.to_dict() with the method's own
      scenario overrides applied), "seed", "eval_episodes", "trajectory",
-     DRL only: "hp" (every HParams field after preset + study + sweep), "episodes", "eval_every",
-     convex and reference: "knowledge", reference only: "reference" (every ReferenceConfig field)}
+     methods that train (`Method.trains`): "episodes", "eval_every",
+     methods with an options type (`Method.options`): "<its name>" ("hp", "reference"): every field of
+     it after the method's settings, the study's table and the sweep point,
+     methods whose numbers depend on the channel knowledge (`Method.knowledge`): "knowledge"}
 
-`version` is `code_version(family)`: a hash of the source of the method family's solver modules,
-`solvers/api.py` and the physics/MDP core, each parsed with `ast` and with docstrings dropped, so that
-comments, docstrings and formatting do not invalidate the cache but any change of code does. Fields
-that a family ignores (hyperparameters for a convex baseline) are left out, so sweeping them does not
-duplicate its runs. Nothing of the study (its name, title, profile name, plot) enters the key.
+`version` is `code_version(method)`: a hash of the source of `solvers.api.CORE_CODE` and of the
+method's `code` modules with every module of this repository that they import (directly or not),
+each parsed with `ast` and with docstrings dropped, so that comments, docstrings and formatting do not
+invalidate the cache but any change of code does. Fields that a method ignores (hyperparameters for a
+convex baseline) are left out, so sweeping them does not duplicate its runs. Nothing of the study (its
+name, title, profile name, plot) enters the key.
 """
 
 from __future__ import annotations
 
 import ast
-import dataclasses
 import functools
 import hashlib
 import json
@@ -27,30 +30,18 @@ from pathlib import Path
 from typing import Any
 
 from moisac.scenario import Scenario
+from solvers import api
 
 from .schema import Spec
 
-__all__ = ["Run", "JobPlan", "expand", "group", "code_version", "run_key", "base_key", "FORMAT"]
+__all__ = ["Run", "JobPlan", "expand", "group", "code_version", "code_files", "run_key", "base_key", "FORMAT"]
 
 FORMAT = 1  # the layout of a run's result; bump when it changes
 
 _ROOT = Path(__file__).resolve().parents[2]
-_CORE = ["moisac/scenario.py", "moisac/physics.py", "moisac/mdp.py", "moisac/env.py", "moisac/vec.py",
-         "solvers/api.py"]
-_FAMILY = {
-    "drl": ["solvers/drl/common.py", "solvers/drl/diffusion.py", "solvers/drl/gdmddpg.py", "solvers/drl/nets.py",
-            "solvers/drl/optim.py", "solvers/drl/presets.py", "solvers/drl/replay.py", "solvers/drl/sac.py",
-            "solvers/drl/train.py",
-            # the hybrid presets' per-slot solver (a change there must not reuse their cached results)
-            "solvers/convex/hybrid.py", "solvers/convex/slot.py", "solvers/convex/closed_forms.py",
-            "solvers/convex/irs_step.py"],
-    "convex": "solvers/convex",  # every module but bench.py
-    "heuristic": ["solvers/heuristic.py"],
-    # the NSGA reference front: its search, the indicators that pick a point per weight, the per-slot solver
-    "reference": ["solvers/pareto/reference.py", "solvers/pareto/indicators.py", "solvers/convex/hybrid.py",
-                  "solvers/convex/slot.py", "solvers/convex/closed_forms.py", "solvers/convex/irs_step.py",
-                  "solvers/convex/ao.py", "solvers/convex/bs_step.py", "solvers/heuristic.py"],
-}
+_PACKAGES = ("moisac", "solvers")  # the repository's code; anything else imported is a dependency
+# hashed, not followed: solvers.api imports every solver (inside its functions) and many solvers import it
+_LEAVES = ("solvers.api",)
 
 
 def _normalised_source(path: Path) -> str:
@@ -64,14 +55,69 @@ def _normalised_source(path: Path) -> str:
     return ast.dump(tree, annotate_fields=False)
 
 
+def _module_file(name: str) -> Path | None:
+    if name.split(".")[0] not in _PACKAGES:
+        return None
+    base = _ROOT / Path(*name.split("."))
+    for p in (base.with_suffix(".py"), base / "__init__.py"):
+        if p.is_file():
+            return p
+    return None
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    """The modules of this repository that module `name` imports (at its top or inside functions), with
+    the packages they sit in (Python runs their __init__ first)."""
+    pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = pkg.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1])
+                mod = f"{base}.{node.module}" if node.module else base
+            else:
+                mod = node.module or ""
+            found.add(mod)
+            found.update(f"{mod}.{a.name}" for a in node.names)  # `from pkg import module`
+    out = set()
+    for m in found:
+        parts = m.split(".")
+        out.update(".".join(parts[:i]) for i in range(1, len(parts) + 1))
+    return {m for m in out if _module_file(m) is not None}
+
+
 @functools.lru_cache(maxsize=None)
-def code_version(family: str) -> str:
-    """A hash of the code that determines a family's numbers (see the module docstring)."""
-    files = _FAMILY[family]
-    if isinstance(files, str):
-        files = sorted(str(p.relative_to(_ROOT)) for p in (_ROOT / files).glob("*.py") if p.name != "bench.py")
+def code_files(modules: tuple[str, ...]) -> tuple[str, ...]:
+    """The repository files (relative paths) of `modules` and of every repository module they import."""
+    seen: dict[str, Path] = {}
+    todo = list(modules)
+    while todo:
+        m = todo.pop()
+        if m in seen:
+            continue
+        p = _module_file(m)
+        if p is None:
+            raise KeyError(f"code module {m!r}: no such module in {_ROOT} (solvers.api.Method.code)")
+        seen[m] = p
+        if m not in _LEAVES:
+            todo += sorted(_imports(m, p) - set(seen))
+    return tuple(sorted(str(p.relative_to(_ROOT)) for p in seen.values()))
+
+
+def code_version(method: str) -> str:
+    """A hash of the code that determines a method's numbers (see the module docstring)."""
+    return _version(tuple(api.method(method).code))
+
+
+@functools.lru_cache(maxsize=None)
+def _version(code: tuple[str, ...]) -> str:
+    core = {str(p.relative_to(_ROOT)) for m in api.CORE_CODE if (p := _module_file(m)) is not None}
+    files = sorted(core | set(code_files(code)))
     h = hashlib.sha256()
-    for rel in sorted(set(_CORE) | set(files)):
+    for rel in files:
         p = _ROOT / rel
         h.update(rel.encode())
         h.update(_normalised_source(p).encode() if p.exists() else b"<missing>")
@@ -106,7 +152,7 @@ class Run:
     point: tuple[tuple[str, Any], ...]  # (sweep key, value) pairs, values as in the file (lists as tuples)
     seed: int
     scenario: Scenario
-    hp: tuple[tuple[str, Any], ...] | None  # every HParams field (DRL), else None
+    options: tuple[tuple[str, Any], ...] | None  # every field of the method's options type (HParams, ReferenceConfig)
     episodes: int
     eval_episodes: int
     eval_every: int
@@ -117,8 +163,16 @@ class Run:
     base_key: str = ""  # the key without the code version: finds results of older code (see results.load)
 
     @property
+    def options_dict(self) -> dict[str, Any]:
+        return dict(self.options or ())
+
+    @property
+    def hp(self) -> tuple[tuple[str, Any], ...] | None:  # the DRL name of `options`
+        return self.options
+
+    @property
     def hp_dict(self) -> dict[str, Any]:
-        return dict(self.hp or ())
+        return self.options_dict
 
     @property
     def point_dict(self) -> dict[str, Any]:
@@ -129,47 +183,28 @@ def _freeze(v: Any) -> Any:
     return tuple(_freeze(x) for x in v) if isinstance(v, (list, tuple)) else v
 
 
-def _reference_config(method: str, overrides: dict[str, int], knowledge: str) -> dict[str, Any]:
-    """Every field of the reference search's `ReferenceConfig` (defaults + the study's [reference])."""
-    from solvers.pareto.reference import ReferenceConfig
-
-    return dataclasses.asdict(ReferenceConfig(**{**overrides, "algorithm": method, "knowledge": knowledge}))
-
-
 def resolve_run(spec: Spec, method: str, point: dict[str, Any], seed: int) -> Run:
-    from solvers import api
-
-    fam = api.family(method)
-    sc_over = {**spec.scenario, **{k[9:]: v for k, v in point.items() if k.startswith("scenario.")}}
-    hp_full = None
-    if fam == "drl":
-        from solvers.drl.common import HParams
-        from solvers.drl.presets import preset
-
-        pre = preset(method)
-        sc_over = {**sc_over, **pre["scenario"]}
-        hp = {**pre["hp"], **spec.hp, **{k[3:]: v for k, v in point.items() if k.startswith("hp.")}}
-        if "lr" in point:
-            hp["actor_lr"], hp["critic_lr"] = point["lr"]
-        if "schedule" in point:
-            hp["schedule"] = point["schedule"]
-        hp_full = dataclasses.asdict(HParams().with_overrides(hp))
+    m = api.method(method)
+    sc_over = {**spec.scenario, **{k[9:]: v for k, v in point.items() if k.startswith("scenario.")}, **m.scenario}
     scenario = Scenario().with_overrides(sc_over)
     knowledge = point.get("knowledge", spec.run["knowledge"])
-    cfg: dict[str, Any] = {"format": FORMAT, "method": method, "family": fam, "version": code_version(fam),
+    opts = None
+    if m.options is not None:
+        opts = m.options.for_run(m.settings, spec.options.get(m.options.name, {}), point, {"knowledge": knowledge})
+    cfg: dict[str, Any] = {"format": FORMAT, "method": method, "family": m.family, "version": code_version(method),
                            "scenario": scenario.to_dict(), "seed": int(seed),
                            "eval_episodes": spec.run["eval_episodes"], "trajectory": spec.run["trajectory"]}
-    if fam == "drl":
-        cfg.update(hp=hp_full, episodes=spec.run["episodes"], eval_every=spec.run["eval_every"])
-    if fam in ("convex", "reference"):
+    if m.trains:
+        cfg.update(episodes=spec.run["episodes"], eval_every=spec.run["eval_every"])
+    if opts is not None:
+        cfg[m.options.name] = opts
+    if m.knowledge:
         cfg["knowledge"] = knowledge
-    if fam == "reference":
-        cfg["reference"] = _reference_config(method, spec.reference, knowledge)
     text = _canonical(cfg)
-    return Run(method, fam, tuple((k, _freeze(v)) for k, v in point.items()), int(seed), scenario,
-               tuple(sorted(hp_full.items())) if hp_full else None,
-               spec.run["episodes"] if fam == "drl" else 0, spec.run["eval_episodes"],
-               spec.run["eval_every"] if fam == "drl" else 0, knowledge if fam in ("convex", "reference") else "full",
+    return Run(method, m.family, tuple((k, _freeze(v)) for k, v in point.items()), int(seed), scenario,
+               tuple(sorted(opts.items())) if opts else None,
+               spec.run["episodes"] if m.trains else 0, spec.run["eval_episodes"],
+               spec.run["eval_every"] if m.trains else 0, knowledge if m.knowledge else "full",
                spec.run["trajectory"], text, run_key(json.loads(text)), base_key(cfg))
 
 
@@ -192,9 +227,6 @@ def unique(runs: list[Run]) -> list[Run]:
 # Grouping into batched jobs
 # ----------------------------------------------------------------------------------------------
 
-_PER_AGENT = ("actor_lr", "critic_lr", "schedule")
-
-
 @dataclass(frozen=True)
 class JobPlan:
     """Runs that go as one `solvers.api.Job`; agent k of the job is runs[k]."""
@@ -204,57 +236,55 @@ class JobPlan:
     runs: tuple[Run, ...]
     key: str  # hash of the member run keys: the job's directory name
 
-    def job(self, device: str = "cpu"):
-        from solvers import api
-
-        r0 = self.runs[0]
+    def job(self, device: str = "cpu") -> api.Job:
+        m, r0 = api.method(self.method), self.runs[0]
         kw: dict[str, Any] = {}
-        if self.family == "drl":
-            hp = r0.hp_dict
-            lrs = [(r.hp_dict["actor_lr"], r.hp_dict["critic_lr"]) for r in self.runs]
-            schedules = [r.hp_dict["schedule"] for r in self.runs]
-            if len(set(lrs)) > 1:
-                kw["lrs"] = tuple(lrs)
-            if len(set(schedules)) > 1:
-                kw["schedules"] = tuple(schedules)
-            kw.update(hp=hp, episodes=r0.episodes, eval_every=r0.eval_every)
-        if self.family == "reference":
-            kw["hp"] = json.loads(r0.config)["reference"]  # the ReferenceConfig of the search
+        if m.options is not None:
+            kw["hp"] = r0.options_dict  # every field; the per-agent ones are run 0's unless given per agent
+            for pa in m.per_agent:
+                vals = [tuple(r.options_dict[f] for f in pa.fields) if len(pa.fields) > 1 else r.options_dict[pa.fields[0]]
+                        for r in self.runs]
+                if len(set(vals)) > 1:
+                    kw[pa.job] = tuple(vals)
+        if m.trains:
+            kw.update(episodes=r0.episodes, eval_every=r0.eval_every)
         return api.Job(self.method, tuple(r.scenario for r in self.runs), tuple(r.seed for r in self.runs),
-                       eval_episodes=r0.eval_episodes, knowledge=r0.knowledge, device=device, **kw)
+                       eval_episodes=r0.eval_episodes, knowledge=r0.knowledge, device=device,
+                       trajectory=r0.trajectory, **kw)
 
 
 def shape_key(r: Run) -> tuple:
     """Runs with the same shape key can share one batched job."""
-    hp = tuple((k, v) for k, v in (r.hp or ()) if k not in _PER_AGENT)
-    if r.family == "reference":
-        hp = (("reference", _canonical(json.loads(r.config)["reference"])),)
+    per_agent = {f for pa in api.method(r.method).per_agent for f in pa.fields}
+    opts = tuple((k, v) for k, v in (r.options or ()) if k not in per_agent)
     return (r.method, r.scenario.shape_key(), r.scenario.horizon.slots, r.episodes, r.eval_episodes, r.eval_every,
-            r.knowledge, r.trajectory, hp)
+            r.knowledge, r.trajectory, opts)
 
 
 def group(runs: list[Run], max_agents: int = 0, workers: int = 1) -> list[JobPlan]:
-    """Batched jobs of the given runs, in order of first appearance.
+    """Batched jobs of the given runs, in order of first appearance (`Method.batching`).
 
-    DRL runs of one shape key form one job (K agents), cut into jobs of at most `max_agents` agents
-    when it is set. Methods that do not learn gain nothing from a batch (the api evaluates their runs
-    one after another), so their groups are cut into `workers` balanced jobs to keep every worker busy;
-    their numbers do not depend on the cut. A reference search (NSGA) serves every weight of one seed, so
-    its runs are grouped per seed: one search per job."""
+    Runs of a method batched as "agents" (DRL) with one shape key form one job (K agents), cut into
+    jobs of at most `max_agents` agents when it is set. Methods batched as "spread" (those that do not
+    learn) gain nothing from a batch (the api evaluates their runs one after another), so their groups
+    are cut into `workers` balanced jobs to keep every worker busy; their numbers do not depend on the
+    cut. A method batched as "seed" (an NSGA search serves every weight of one seed) is grouped per
+    seed: one search per job."""
     groups: dict[tuple, list[Run]] = {}
     for r in unique(runs):
-        groups.setdefault(shape_key(r) + ((r.seed,) if r.family == "reference" else ()), []).append(r)
+        per_seed = api.method(r.method).batching == "seed"
+        groups.setdefault(shape_key(r) + ((r.seed,) if per_seed else ()), []).append(r)
     plans = []
     for members in groups.values():
-        fam = members[0].family
-        if fam == "drl":
+        batching = api.method(members[0].method).batching
+        if batching == "agents":
             size = max_agents or len(members)
-        elif fam == "reference":
+        elif batching == "seed":
             size = len(members)
         else:
             size = -(-len(members) // max(1, workers))
         for i in range(0, len(members), size):
             chunk = tuple(members[i:i + size])
             key = hashlib.sha256(",".join(r.key for r in chunk).encode()).hexdigest()[:16]
-            plans.append(JobPlan(chunk[0].method, fam, chunk, key))
+            plans.append(JobPlan(chunk[0].method, chunk[0].family, chunk, key))
     return plans

@@ -13,17 +13,21 @@ rate, gain and energy), the kind chosen in the study's [plot] table:
   method's front) as three 2-D projections and a 3-D view, non-dominated points filled, hypervolumes
   in the legend.
 
-Convex baselines are dashed, the closed-form heuristic dotted, DRL methods solid.
+Every method's label, colour, marker and line style come from its record in `solvers.api.REGISTRY`
+(convex baselines dashed, the closed-form heuristic dotted, DRL methods solid, NSGA dash-dotted);
+methods that train are drawn as curves, the others as reference lines and hatched bars.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import pandas as pd
+
+from solvers import api
 
 from .results import curves, eval_curves, load, summarize, trajectories
 from .schema import Spec
@@ -31,21 +35,26 @@ from .schema import Spec
 __all__ = ["plot_study", "WIDTHS", "LABELS", "METRIC_LABELS"]
 
 WIDTHS = {"single": 3.5, "double": 7.16}
-LABELS = {"gdmddpg": "GDMDDPG", "ddpg": "DDPG", "sac": "SAC", "gdm-ddpg": "GDM-DDPG", "gdm-ddpg+np": "GDM-DDPG+NP",
-          "comm-only": "Comm.-only", "sens-only": "Sens.-only", "random": "Random", "ao-hover": "AO-hover",
-          "ao-greedy": "AO-greedy", "sensing-optimal": "Sensing-opt.", "gdmddpg-cond": "GDMDDPG-cond.",
-          "nsga2": "NSGA-II ref.", "nsga3": "NSGA-III ref.", "hybrid-sac": "Hybrid-SAC", "hybrid-gdmddpg": "Hybrid-GDMDDPG"}
-_COLORS = {"gdmddpg": "#d62728", "ddpg": "#1f77b4", "sac": "#2ca02c", "gdm-ddpg": "#9467bd",
-           "gdm-ddpg+np": "#ff7f0e", "comm-only": "#8c564b", "sens-only": "#e377c2", "random": "#7f7f7f",
-           "ao-hover": "#17becf", "ao-greedy": "#bcbd22", "sensing-optimal": "#000000", "gdmddpg-cond": "#ff1493",
-           "nsga2": "#4d4d4d", "nsga3": "#4d4d4d"}
+class _Labels(Mapping):
+    """Method name -> legend label, as registered now (`solvers.api.Method.label`)."""
+
+    def __getitem__(self, m: str) -> str:
+        return api.REGISTRY[m].label
+
+    def __iter__(self):
+        return iter(api.REGISTRY)
+
+    def __len__(self) -> int:
+        return len(api.REGISTRY)
+
+
+LABELS: Mapping[str, str] = _Labels()
 METRIC_LABELS = {"return": "Episode return", "rate": r"Sum rate $R^U$ (bit/s/Hz)",
                  "gain_db": r"Beampattern gain $G$ (dB)", "energy": r"UAV energy $E$ (J/slot)",
                  "penalties": "Boundary penalties"}
 KEY_LABELS = {"scenario.bs.power_dbm": r"$P_{\max}$ (dBm)", "scenario.uav.altitude": r"UAV height $z_r$ (m)",
               "scenario.bs.antennas": "BS antennas $M$", "scenario.reward.zeta": r"Weights $\zeta$",
               "lr": "Learning rate", "schedule": "Noise schedule", "scenario.uav.start": "UAV start"}
-_STYLE = {"drl": "-", "convex": "--", "heuristic": ":", "reference": "-."}
 
 
 def _rc():
@@ -61,9 +70,19 @@ def _rc():
 
 
 def _color(m: str, i: int) -> str:
-    import matplotlib
+    return api.method(m).color
 
-    return _COLORS.get(m) or matplotlib.colormaps["tab10"](i % 10)
+
+def _label(m: str) -> str:
+    return api.method(m).label
+
+
+def _style(m: str) -> str:
+    return api.method(m).linestyle
+
+
+def _trains(m: str) -> bool:
+    return api.method(m).trains
 
 
 def _fmt(v: Any) -> str:
@@ -115,17 +134,13 @@ def _legend(fig, axes, ncol=None):
                    bbox_to_anchor=(0.5, 1.0), frameon=False)
 
 
-def _families(df: pd.DataFrame) -> dict[str, str]:
-    return dict(zip(df["method"], df["family"]))
-
-
 def _other_keys(spec: Spec, used: set[str]) -> list[str]:
     return [k for k in spec.sweep_keys if k not in used]
 
 
 def _series_label(method: str, row: pd.Series | dict, keys: list[str]) -> str:
     extra = ", ".join(f"{k.split('.')[-1]}={_fmt(row[k])}" for k in keys)
-    return LABELS.get(method, method) + (f" ({extra})" if extra else "")
+    return _label(method) + (f" ({extra})" if extra else "")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -136,7 +151,6 @@ def _bars(spec: Spec, df: pd.DataFrame, panels: list[str]):
     s = summarize(df, metrics=panels)
     keys = spec.sweep_keys
     methods = list(dict.fromkeys(s["method"]))
-    fam = _families(df)
     cats = [()] if not keys else list(dict.fromkeys(tuple(r[k] for k in keys) for _, r in s.iterrows()))
     width = 0.8 / (len(methods) if len(cats) > 1 else 1)
     for ax, m in zip(axes, panels):
@@ -150,14 +164,14 @@ def _bars(spec: Spec, df: pd.DataFrame, panels: list[str]):
                 x = (c + (j - (len(methods) - 1) / 2) * width) if len(cats) > 1 else j
                 err = row[f"{m}_ci"].iloc[0]
                 ax.bar(x, row[m].iloc[0] - base, bottom=base, width=width * 0.9, color=_color(meth, j),
-                       hatch="//" if fam.get(meth) != "drl" else None, edgecolor="white", linewidth=0.3,
+                       hatch=None if _trains(meth) else "//", edgecolor="white", linewidth=0.3,
                        yerr=None if err != err else err, capsize=2, error_kw={"elinewidth": 0.7},
-                       label=LABELS.get(meth, meth) if c == 0 else None)
+                       label=_label(meth) if c == 0 else None)
         if len(cats) > 1:
             ax.set_xticks(range(len(cats)), [", ".join(_fmt(v) for v in cat) for cat in cats])
             ax.set_xlabel(", ".join(_key_label(k) for k in keys))
         else:
-            ax.set_xticks(range(len(methods)), [LABELS.get(x, x) for x in methods], rotation=45, ha="right")
+            ax.set_xticks(range(len(methods)), [_label(x) for x in methods], rotation=45, ha="right")
         ax.set_ylabel(METRIC_LABELS[m])
         if base:
             ax.set_ylim(bottom=base)
@@ -183,14 +197,13 @@ def _lines(spec: Spec, df: pd.DataFrame, panels: list[str]):
     xs = list(dict.fromkeys(df[x]))
     numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
     pos = {v: (v if numeric else i) for i, v in enumerate(xs)}
-    fam = _families(df)
     for ax, m in zip(axes, panels):
         for j, ((meth, *rest), g) in enumerate(s.groupby(["method", *others], sort=False, dropna=False)):
             g = g.sort_values(x, key=lambda c: c.map(pos)) if numeric else g.assign(_p=g[x].map(pos)).sort_values("_p")
             xv = [pos[v] for v in g[x]]
             err = g[f"{m}_ci"].to_numpy()
             ax.errorbar(xv, g[m], yerr=None if np.all(np.isnan(err)) else np.nan_to_num(err), capsize=2,
-                        marker="o", linestyle=_STYLE.get(fam.get(meth), "-"), color=_color(meth, j),
+                        marker="o", linestyle=_style(meth), color=_color(meth, j),
                         label=_series_label(meth, dict(zip(others, rest)), others), elinewidth=0.7)
         ax.set_xlabel(spec.plot.get("xlabel") or _key_label(x))
         ax.set_ylabel(METRIC_LABELS[m])
@@ -217,9 +230,8 @@ def _curves(spec: Spec, df: pd.DataFrame, panels: list[str], cache, stale: bool 
     hue = spec.plot.get("hue", "method")
     others = _other_keys(spec, {hue})
     w = spec.plot.get("smooth", 1 if src == "eval" else max(1, spec.run["episodes"] // 20))
-    fam = _families(df)
     groups = ["method", *others] if hue == "method" else ["method", hue, *others]
-    drl = c[c["family"] == "drl"] if not c.empty else c
+    drl = c[c["method"].map(_trains).astype(bool)] if not c.empty else c  # the methods that train
     for ax, m in zip(axes, panels):
         for j, (keys, g) in enumerate(drl.groupby(groups, sort=False, dropna=False) if not drl.empty else []):
             d = dict(zip(groups, keys))
@@ -231,15 +243,14 @@ def _curves(spec: Spec, df: pd.DataFrame, panels: list[str], cache, stale: bool 
             mean = Y.mean(axis=0)
             ci = np.array([ci95(Y[:, t]) for t in range(Y.shape[1])]) if len(Y) > 1 else np.zeros_like(mean)
             label = _series_label(d["method"], d, others) if hue == "method" else \
-                f"{LABELS.get(d['method'], d['method'])}, {_key_label(hue).lower()} {_fmt(d[hue])}"
+                f"{_label(d['method'])}, {_key_label(hue).lower()} {_fmt(d[hue])}"
             color = _color(d["method"], j) if hue == "method" else plt.get_cmap("viridis")(j / max(1, drl.groupby(groups).ngroups - 1))
             ax.plot(ep, mean, color=color, label=label)
             ax.fill_between(ep, mean - ci, mean + ci, color=color, alpha=0.2, linewidth=0)
         if spec.plot.get("baselines", True):
-            base = df[df["family"] != "drl"]
+            base = df[~df["method"].map(_trains).astype(bool)]
             for j, (meth, g) in enumerate(base.groupby("method", sort=False)):
-                ax.axhline(g[m].mean(), color=_color(meth, j), linestyle=_STYLE.get(fam.get(meth), "--"),
-                           label=LABELS.get(meth, meth) + " (eval.)")
+                ax.axhline(g[m].mean(), color=_color(meth, j), linestyle=_style(meth), label=_label(meth) + " (eval.)")
         ax.set_xlabel("Training episode" if src == "train" else "Training episode (evaluation)")
         ax.set_ylabel(METRIC_LABELS[m])
     _legend(fig, axes, ncol=3)
@@ -256,7 +267,6 @@ def _trajectory(spec: Spec, df: pd.DataFrame, cache, stale: bool = False):
                              height=None)
     sc = Scenario().with_overrides(spec.scenario)
     seed0 = min(spec.seeds)
-    fam = _families(df)
     for ax, v in zip(axes, vals):
         sub = tr if x is None else tr[tr[x].map(lambda a: a == v)]
         ax.add_patch(plt.Rectangle((0, 0), sc.geometry.x_max, sc.geometry.y_max, fill=False, lw=0.6, color="grey"))
@@ -266,8 +276,8 @@ def _trajectory(spec: Spec, df: pd.DataFrame, cache, stale: bool = False):
         ax.plot(tg[0], tg[1], "r*", ms=6, label="Target")
         for j, (meth, g) in enumerate(sub[sub["seed"] == seed0].groupby("method", sort=False)):
             g = g.sort_values("t")
-            ax.plot(g["x"], g["y"], color=_color(meth, j), linestyle=_STYLE.get(fam.get(meth), "-"), marker=".",
-                    ms=2, label=LABELS.get(meth, meth))
+            ax.plot(g["x"], g["y"], color=_color(meth, j), linestyle=_style(meth), marker=".",
+                    ms=2, label=_label(meth))
             ax.plot(g["x"].iloc[-1], g["y"].iloc[-1], marker="s", color=_color(meth, j), ms=3)
         if v is not None:
             ax.plot(v[0], v[1], "kx", ms=5)
@@ -287,9 +297,9 @@ def _pareto(spec: Spec, df: pd.DataFrame, cache, stale: bool):
     fronts pooled over seeds. Filled markers are non-dominated within the method, hollow ones
     dominated; the legend gives each method's hypervolume (mean and 95% CI over seeds, shared
     normalisation and reference point of `solvers.pareto`)."""
-    from solvers.pareto import OBJECTIVES as OBJ, non_dominated
-
     from .results import fronts, pareto_table
+
+    OBJ, non_dominated = api.OBJECTIVES, api.non_dominated
 
     pts = fronts(spec, cache=cache, stale=stale)
     table = pareto_table(spec, cache=cache, stale=stale).set_index("method")
@@ -301,7 +311,8 @@ def _pareto(spec: Spec, df: pd.DataFrame, cache, stale: bool):
     keys = [k for k in spec.sweep_keys]
     for j, meth in enumerate(dict.fromkeys(pts["method"])):
         g = pts[pts["method"] == meth]
-        if (g["source"] == "front").all():
+        front = bool((g["source"] == "front").all())  # a reference front: points without CIs
+        if front:
             F = g[list(OBJ)].to_numpy(float)
             ci = np.zeros_like(F)
         else:
@@ -309,14 +320,13 @@ def _pareto(spec: Spec, df: pd.DataFrame, cache, stale: bool):
             F = s[list(OBJ)].to_numpy(float)
             ci = np.nan_to_num(s[[f"{m}_ci" for m in OBJ]].to_numpy(float))
         nd = non_dominated(F)
-        c, fam = _color(meth, j), g["family"].iloc[0]
+        c, mk = _color(meth, j), api.method(meth).marker
         hv = table.loc[meth, "hypervolume"] if meth in table.index else math.nan
         hci = table.loc[meth, "hypervolume_ci"] if meth in table.index else math.nan
-        label = f"{LABELS.get(meth, meth)} (HV {hv:.3f}" + (f" $\\pm$ {hci:.3f})" if hci == hci else ")")
-        mk = "s" if fam == "reference" else ("^" if fam == "convex" else "o")
+        label = f"{_label(meth)} (HV {hv:.3f}" + (f" $\\pm$ {hci:.3f})" if hci == hci else ")")
         for ax, (a, b) in zip(axes[:3], pairs):
             ia, ib = OBJ.index(a), OBJ.index(b)
-            if fam != "reference":
+            if not front:
                 ax.errorbar(F[:, ia], F[:, ib], xerr=ci[:, ia], yerr=ci[:, ib], linestyle="none", color=c,
                             elinewidth=0.4, capsize=1.0, alpha=0.6)
             ax.scatter(F[nd, ia], F[nd, ib], marker=mk, s=9, color=c, label=label, zorder=3)

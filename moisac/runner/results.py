@@ -21,6 +21,8 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
+from solvers import api
+
 from .schema import METRICS, Spec, load_study
 from .study import plan_study, stale_index
 
@@ -103,8 +105,7 @@ def fronts(study: str | Path | Spec, profile: str = "quick", cache: str | Path |
     (source "run", its sweep values filled in). A reference method (NSGA) gives its whole front per
     seed (source "front", the sweep columns NaN): every run of one seed carries the same front, which
     is listed once."""
-    from solvers.pareto import OBJECTIVES
-
+    OBJECTIVES = api.OBJECTIVES
     spec = resolve_spec(study, profile)
     out, seen = [], set()
     for r, base, res in _rows(spec, cache, stale):
@@ -130,8 +131,6 @@ def costs(study: str | Path | Spec, profile: str = "quick", cache: str | Path | 
     agents (DRL: a weight-conditioned preset trains one agent per seed, a weighted-sum preset one per
     run) and the jobs' summed wall-clock seconds (`job_wall_s`, as measured by the worker; NaN for
     results of a cache written before it was recorded)."""
-    from solvers import api
-
     spec = resolve_spec(study, profile)
     acc: dict[str, dict[str, Any]] = {}
     for r, _, res in _rows(spec, cache, stale):
@@ -140,8 +139,9 @@ def costs(study: str | Path | Spec, profile: str = "quick", cache: str | Path | 
         a = acc.setdefault(r.method, {"method": r.method, "runs": 0, "jobs": {}, "agents": set()})
         a["runs"] += 1
         a["jobs"][res.get("job")] = res.get("job_wall_s")
-        if r.family == "drl":
-            a["agents"].add((res.get("job"), r.seed) if api.conditioned(r.method) else r.key)
+        m = api.method(r.method)
+        if m.trains:  # one agent per run, or per (job, seed) when one agent answers every weight
+            a["agents"].add((res.get("job"), r.seed) if m.answers_all_weights else r.key)
     rows = []
     for a in acc.values():
         walls = [w for w in a["jobs"].values()]
@@ -153,13 +153,13 @@ def costs(study: str | Path | Spec, profile: str = "quick", cache: str | Path | 
 
 def pareto_table(study: str | Path | Spec, profile: str = "quick", cache: str | Path | None = None,
                  stale: bool = False, n_partitions: int = 4, level: float = 0.95) -> pd.DataFrame:
-    """Per method: the hypervolume and expected utility (`solvers.pareto`, shared normalisation and
+    """Per method: the hypervolume and expected utility (`solvers.api`: shared normalisation and
     reference point) of each seed's point set (a weighted-sum method: its runs over the sweep; a
     reference method: its front), as the mean and CI half-width over seeds; the hypervolume of the
     method's pooled points over all seeds; the points and how many are non-dominated; and the cost
     (`costs`). Sorted by mean hypervolume, best first."""
-    from solvers.pareto import OBJECTIVES, expected_utility, hypervolume, non_dominated, weights
-
+    OBJECTIVES, expected_utility, hypervolume = api.OBJECTIVES, api.expected_utility, api.hypervolume
+    non_dominated, weights = api.non_dominated, api.weights
     df = fronts(study, profile, cache, stale)
     cols = ["method", "n_seeds", "hypervolume", "hypervolume_ci", "expected_utility", "expected_utility_ci",
             "pooled_hypervolume", "n_points", "n_nondominated", "trained_agents", "wall_s"]

@@ -40,6 +40,17 @@ optional except ``methods``):
     run = { episodes = 60 }               # by key, methods/seeds/metrics replaced, sweep lists
     [profiles.quick.scenario]             # replaced (or added) key by key
     "horizon.slots" = 20
+    [profiles.long]
+    extends = "quick"                     # start from another profile, then merge this one over it
+
+The options tables (``[hp]``, ``[reference]``) are those of the registered methods' options types
+(`solvers.api.Options`): each type checks its own names and values, and ``hp.<name>`` sweep keys exist
+because `HParams` allows sweeping; ``lr`` and ``schedule`` are its per-agent fields.
+
+Shared profiles: a file ``profiles.toml`` beside the study files holds profile tables (``[quick]``,
+``[paper]``, ...; the same keys as a ``[profiles.<name>]`` table, ``extends`` included). Every study in
+that folder has them; its own ``[profiles.<name>]`` of the same name is merged over the shared one
+(the same rules as a profile over the base), a new name is a profile of that study only.
 
 Every error is a `ConfigError` naming the file, the dotted key and what was expected.
 """
@@ -56,18 +67,34 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from moisac.scenario import ConfigError, Scenario, coerce
+from solvers import api
 
-__all__ = ["METRICS", "PLOT_KINDS", "Spec", "Study", "load_study", "find_study", "studies_dir"]
+__all__ = ["METRICS", "PLOT_KINDS", "PROFILES_FILE", "Spec", "Study", "load_study", "find_study", "studies_dir",
+           "study_files"]
 
-METRICS = ("return", "rate", "gain_db", "energy", "penalties", "rate_bound", "gain_bound_db")
+METRICS = api.METRICS
 PLOT_KINDS = ("bars", "lines", "curves", "trajectory", "pareto")
-SPECIAL_SWEEP = ("lr", "schedule", "knowledge")
+PROFILES_FILE = "profiles.toml"  # the shared profiles beside the study files
 
-_TOP = {"name", "title", "description", "methods", "seeds", "metrics", "scenario", "hp", "run", "sweep",
-        "plot", "reference", "profiles"}
-_PROFILE = {"methods", "seeds", "metrics", "scenario", "hp", "run", "sweep", "plot", "reference"}
-# [reference]: the NSGA reference front's search sizes (solvers.pareto.reference.ReferenceConfig)
-_REFERENCE = {"pop_size": 4, "generations": 1, "train_episodes": 1, "beam_levels": 2, "loiter_sides": 3}
+_BASE_TOP = {"name", "title", "description", "methods", "seeds", "metrics", "scenario", "run", "sweep", "plot",
+             "profiles"}
+_BASE_PROFILE = {"methods", "seeds", "metrics", "scenario", "run", "sweep", "plot", "extends"}
+_MERGED = ("scenario", "run", "plot")  # profile tables merged key by key (and every options table)
+
+
+def _options() -> dict[str, api.Options]:
+    """The options types of the registered methods, by table name ([hp], [reference])."""
+    return {m.options.name: m.options for m in api.REGISTRY.values() if m.options is not None}
+
+
+def _top() -> set[str]:
+    return _BASE_TOP | set(_options())
+
+
+def _profile_keys() -> set[str]:
+    return _BASE_PROFILE | set(_options())
+
+
 _RUN = {"episodes": (int, 1), "eval_episodes": (int, 1), "eval_every": (int, 0), "max_agents": (int, 0),
         "knowledge": (typing.Literal["full", "los"], None), "trajectory": (bool, None)}
 _RUN_DEFAULTS = {"episodes": 200, "eval_episodes": 3, "eval_every": 0, "max_agents": 0, "knowledge": "full",
@@ -82,9 +109,16 @@ def studies_dir() -> Path:
     return Path(__file__).resolve().parents[2] / "studies"
 
 
+def study_files(folder: str | Path) -> list[Path]:
+    """The study files of a folder (every *.toml but the shared profiles), sorted."""
+    return sorted(f for f in Path(folder).glob("*.toml") if f.name != PROFILES_FILE)
+
+
 def find_study(name_or_path: str | Path) -> Path:
     """A path to a study file, or a study name looked up in ./studies and the repository's studies/."""
     p = Path(name_or_path)
+    if p.name == PROFILES_FILE or p.name == Path(PROFILES_FILE).stem:
+        raise ConfigError("FILE", str(name_or_path), f"a study file ({PROFILES_FILE} holds the shared profiles)")
     if p.suffix == ".toml" or p.exists():
         if p.is_file():
             return p
@@ -112,12 +146,21 @@ class Spec:
     seeds: tuple[int, ...]
     metrics: tuple[str, ...]
     scenario: dict[str, Any]  # dotted scenario overrides
-    hp: dict[str, Any]  # hyperparameter overrides
     run: dict[str, Any]  # episodes, eval_episodes, eval_every, knowledge, trajectory, max_agents
     grid: dict[str, list]  # sweep key -> values (Cartesian product)
     zip: dict[str, list]  # sweep key -> values (side by side)
     plot: dict[str, Any]
-    reference: dict[str, int] = field(default_factory=dict)  # ReferenceConfig overrides (nsga2, nsga3)
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)  # options table -> overrides ([hp], [reference])
+
+    @property
+    def hp(self) -> dict[str, Any]:
+        """The [hp] table: DRL hyperparameter overrides."""
+        return self.options.get("hp", {})
+
+    @property
+    def reference(self) -> dict[str, Any]:
+        """The [reference] table: the NSGA searches' ReferenceConfig overrides."""
+        return self.options.get("reference", {})
 
     @property
     def sweep_keys(self) -> list[str]:
@@ -142,6 +185,7 @@ class Study:
     name: str
     raw: dict[str, Any]
     profiles: tuple[str, ...] = field(default_factory=tuple)
+    bodies: dict[str, dict[str, Any]] = field(default_factory=dict)  # each profile, shared and extends merged
 
     def spec(self, profile: str) -> Spec:
         if profile not in self.profiles:
@@ -159,28 +203,88 @@ def load_study(name_or_path: str | Path) -> Study:
         raise ConfigError("<toml>", str(e), "valid TOML", source=src) from None
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError("FILE", src, f"a readable text file ({e})") from None
+    shared = _shared_profiles(path.parent / PROFILES_FILE)
     try:
-        _check_table(raw, "", _TOP)
+        _check_table(raw, "", _top())
         if "methods" not in raw:
             raise ConfigError("methods", None, "a list of methods (required)")
         name = raw.get("name", path.stem)
         coerce("name", name, str)
         profiles = raw.get("profiles", {})
         _table(profiles, "profiles")
-        for p, body in profiles.items():
-            _table(body, f"profiles.{p}")
-            _check_table(body, f"profiles.{p}.", _PROFILE)
-        study = Study(path, name, raw, tuple(profiles))
+        _check_profiles(profiles, "profiles.")
         _check_parts(raw, "")
-        for p, body in profiles.items():
-            _check_parts(body, f"profiles.{p}.")
-        for p in profiles:
+        names = list(dict.fromkeys([*shared, *profiles]))
+        bodies = {p: _body(p, profiles, shared, "profiles.") for p in names}
+        study = Study(path, name, raw, tuple(names), bodies)
+        for p in names:
             _resolve(study, p)
-        if not profiles:
+        if not names:
             raise ConfigError("profiles", None, "at least one [profiles.<name>] table (for example quick and paper)")
     except ConfigError as e:
         raise e.with_source(src) from None
     return study
+
+
+def _check_profiles(profiles: Mapping, pfx: str) -> None:
+    for p, body in profiles.items():
+        _table(body, f"{pfx}{p}")
+        _check_table(body, f"{pfx}{p}.", _profile_keys())
+        if "extends" in body:
+            coerce(f"{pfx}{p}.extends", body["extends"], str)
+        _check_parts(body, f"{pfx}{p}.")
+
+
+def _shared_profiles(path: Path) -> dict[str, dict[str, Any]]:
+    """The shared profiles of a folder (``profiles.toml``), each with its ``extends`` merged; {} without one."""
+    if not path.is_file():
+        return {}
+    src = str(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("<toml>", str(e), "valid TOML", source=src) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError("FILE", src, f"a readable text file ({e})") from None
+    try:
+        _check_profiles(raw, "")
+        return {p: _body(p, raw, {}, "") for p in raw}
+    except ConfigError as e:
+        raise e.with_source(src) from None
+
+
+def _body(name: str, own: Mapping, shared: Mapping, pfx: str, seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Profile `name` of a study: its own table merged over what it extends (``extends = "<profile>"``,
+    else the shared profile of the same name, else nothing)."""
+    if name in seen:
+        raise ConfigError(f"{pfx}{seen[-1]}.extends", name, f"a profile that does not extend itself ({' -> '.join(seen + (name,))})")
+    body = own.get(name)
+    if body is None:
+        return dict(shared[name])
+    if "extends" in body:
+        parent_name = body["extends"]
+        if parent_name not in own and parent_name not in shared:
+            raise ConfigError(f"{pfx}{name}.extends", parent_name,
+                              f"the name of a profile: {sorted({*own, *shared})}")
+        parent = _body(parent_name, own, shared, pfx, seen + (name,))
+    else:
+        parent = shared.get(name, {})
+    return _merge(parent, {k: v for k, v in body.items() if k != "extends"})
+
+
+def _merge(parent: Mapping, child: Mapping) -> dict[str, Any]:
+    """A profile `child` over `parent`: tables key by key, sweep lists key by key per part, lists replaced."""
+    out = dict(parent)
+    for k, v in child.items():
+        if k in _MERGED or k in _options():
+            out[k] = {**_flat(parent.get(k, {}), ""), **_flat(v, "")}
+        elif k == "sweep":
+            p = parent.get("sweep", {})
+            out[k] = {part: {**_flat(p.get(part, {}), ""), **_flat(v.get(part, {}), "")}
+                      for part in dict.fromkeys([*p, *v])}
+        else:
+            out[k] = v
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -211,13 +315,11 @@ def _flat(d: Mapping, prefix: str) -> dict[str, Any]:
 
 
 def _methods(v: Any, key: str) -> tuple[str, ...]:
-    from solvers import api
-
     if not isinstance(v, list) or not v:
         raise ConfigError(key, v, "a non-empty list of method names")
     for i, m in enumerate(v):
-        if m not in api.METHODS:
-            raise ConfigError(f"{key}[{i}]", m, f"one of the methods {list(api.METHODS)}")
+        if m not in api.REGISTRY:
+            raise ConfigError(f"{key}[{i}]", m, f"one of the methods {list(api.REGISTRY)}")
     if len(set(v)) != len(v):
         raise ConfigError(key, v, "each method once")
     return tuple(v)
@@ -255,21 +357,12 @@ def _scenario(d: Any, key: str) -> dict[str, Any]:
     return flat
 
 
-def _hp_hints() -> dict[str, Any]:
-    from solvers.drl.common import HParams
+def _options_table(name: str):
+    def check(d: Any, key: str) -> dict[str, Any]:
+        _table(d, key)
+        return _options()[name].check(d, key)
 
-    return {k: v for k, v in typing.get_type_hints(HParams).items()}
-
-
-def _hp(d: Any, key: str) -> dict[str, Any]:
-    _table(d, key)
-    hints = _hp_hints()
-    out = {}
-    for k, v in d.items():
-        if k not in hints:
-            raise ConfigError(f"{key}.{k}", v, f"a hyperparameter, one of {sorted(hints)}")
-        out[k] = coerce(f"{key}.{k}", v, hints[k])
-    return out
+    return check
 
 
 def _run(d: Any, key: str) -> dict[str, Any]:
@@ -283,24 +376,24 @@ def _run(d: Any, key: str) -> dict[str, Any]:
     return out
 
 
-def _lr(v: Any, key: str) -> tuple[float, float]:
-    if isinstance(v, list):
-        a, c = coerce(key, v, tuple[float, float])
-    else:
-        a = c = coerce(key, v, float)
-    if not (a > 0 and c > 0 and math.isfinite(a) and math.isfinite(c)):
-        raise ConfigError(key, v, "a learning rate > 0, or [actor, critic] learning rates > 0")
-    return (a, c)
+def _per_agent() -> dict[str, tuple[api.Options, api.PerAgent]]:
+    """Per-agent sweep keys (lr, schedule) -> (their options type, the per-agent fields)."""
+    return {pa.sweep: (o, pa) for o in _options().values() for pa in o.per_agent}
+
+
+def _sweep_names() -> str:
+    opts = [f"{o.name}.<name>" for o in _options().values() if o.sweep]
+    return ", ".join(["scenario.<field>", *opts, *_per_agent(), "knowledge"])
 
 
 def _sweep_value(k: str, v: Any, key: str) -> Any:
-    if k == "lr":
-        return list(_lr(v, key))
-    if k == "schedule":
-        return coerce(key, v, _hp_hints()["schedule"])
+    per_agent = _per_agent()
+    if k in per_agent:
+        o, pa = per_agent[k]
+        return o.sweep_value(pa, v, key)
     if k == "knowledge":
         return coerce(key, v, _RUN["knowledge"][0])
-    raise ConfigError(key, v, "a sweep key scenario.<field>, hp.<name>, lr, schedule or knowledge")
+    raise ConfigError(key, v, f"a sweep key {_sweep_names()}")
 
 
 _SIMPLEX_KEYS = ("scenario.reward.zeta",)
@@ -308,8 +401,6 @@ _SIMPLEX_KEYS = ("scenario.reward.zeta",)
 
 def _simplex(t: Any, key: str) -> dict[str, list]:
     """[sweep.simplex]: key = n_partitions -> the das-dennis weights (pymoo), as a zipped list."""
-    from solvers.pareto import weights
-
     _table(t, key)
     out = {}
     for k, p in _flat(t, key + ".").items():
@@ -317,7 +408,7 @@ def _simplex(t: Any, key: str) -> dict[str, list]:
             raise ConfigError(f"{key}.{k}", p, f"one of {list(_SIMPLEX_KEYS)}")
         if isinstance(p, bool) or not isinstance(p, int) or not 1 <= p <= 50:
             raise ConfigError(f"{key}.{k}", p, "an integer number of partitions in [1, 50]")
-        out[k] = [[round(float(x), 12) for x in w] for w in weights(p, 3)]
+        out[k] = [[round(float(x), 12) for x in w] for w in api.weights(p, 3)]
     return out
 
 
@@ -344,11 +435,11 @@ def _sweep(d: Any, key: str) -> tuple[dict[str, list], dict[str, list]]:
                         if e.field == k[9:] or e.field.startswith(k[9:] + "["):
                             raise ConfigError(f"{kk}[{i}]", v, e.expected) from None
                         # a cross-field check (e.g. altitude vs BS height) is judged on the merged point
-            elif k.startswith("hp."):
-                hints = _hp_hints()
-                if k[3:] not in hints:
-                    raise ConfigError(kk, vals, f"hp.<name> with <name> one of {sorted(hints)}")
-                vals = [coerce(f"{kk}[{i}]", v, hints[k[3:]]) for i, v in enumerate(vals)]
+            elif (o := _sweep_options(k)) is not None:
+                hints, name = o.hints(), k[len(o.name) + 1:]
+                if name not in hints:
+                    raise ConfigError(kk, vals, f"{o.name}.<name> with <name> one of {sorted(hints)}")
+                vals = [coerce(f"{kk}[{i}]", v, hints[name]) for i, v in enumerate(vals)]
             else:
                 vals = [_sweep_value(k, v, f"{kk}[{i}]") for i, v in enumerate(vals)]
             res[k] = vals
@@ -366,15 +457,9 @@ def _sweep(d: Any, key: str) -> tuple[dict[str, list], dict[str, list]]:
     return grid, zipped
 
 
-def _reference(d: Any, key: str) -> dict[str, int]:
-    _table(d, key)
-    _check_table(d, key + ".", set(_REFERENCE))
-    out = {}
-    for k, v in d.items():
-        out[k] = coerce(f"{key}.{k}", v, int)
-        if out[k] < _REFERENCE[k]:
-            raise ConfigError(f"{key}.{k}", v, f"an integer >= {_REFERENCE[k]}")
-    return out
+def _sweep_options(k: str) -> api.Options | None:
+    """The options type whose ``<name>.<field>`` sweep key `k` is (hp.hidden), or None."""
+    return next((o for o in _options().values() if o.sweep and k.startswith(o.name + ".")), None)
 
 
 def _plot(d: Any, key: str) -> dict[str, Any]:
@@ -392,9 +477,9 @@ def _plot(d: Any, key: str) -> dict[str, Any]:
 
 
 def _check_parts(d: Mapping, prefix: str) -> None:
-    checks = {"methods": _methods, "seeds": _seeds, "metrics": _metrics, "scenario": _scenario, "hp": _hp,
-              "run": _run, "sweep": _sweep, "plot": _plot, "reference": _reference, "title": lambda v, k: coerce(k, v, str),
-              "description": lambda v, k: coerce(k, v, str)}
+    checks = {"methods": _methods, "seeds": _seeds, "metrics": _metrics, "scenario": _scenario,
+              "run": _run, "sweep": _sweep, "plot": _plot, "title": lambda v, k: coerce(k, v, str),
+              "description": lambda v, k: coerce(k, v, str), **{o: _options_table(o) for o in _options()}}
     for k, fn in checks.items():
         if k in d:
             fn(d[k], prefix + k)
@@ -406,7 +491,7 @@ def _check_parts(d: Mapping, prefix: str) -> None:
 
 
 def _resolve(study: Study, profile: str) -> Spec:
-    base, prof = study.raw, study.raw["profiles"][profile]
+    base, prof = study.raw, study.bodies[profile]
     pfx = f"profiles.{profile}."
 
     def pick(k, default):
@@ -417,7 +502,8 @@ def _resolve(study: Study, profile: str) -> Spec:
     metrics = _metrics(pick("metrics", ["return", "rate", "gain_db", "energy"]),
                        (pfx if "metrics" in prof else "") + "metrics")
     scenario = {**_scenario(base.get("scenario", {}), "scenario"), **_scenario(prof.get("scenario", {}), pfx + "scenario")}
-    hp = {**_hp(base.get("hp", {}), "hp"), **_hp(prof.get("hp", {}), pfx + "hp")}
+    options = {o: {**_options_table(o)(base.get(o, {}), o), **_options_table(o)(prof.get(o, {}), pfx + o)}
+               for o in _options()}
     run = {**_RUN_DEFAULTS, **_run(base.get("run", {}), "run"), **_run(prof.get("run", {}), pfx + "run")}
     g0, z0 = _sweep(base.get("sweep", {}), "sweep")
     g1, z1 = _sweep(prof.get("sweep", {}), pfx + "sweep")
@@ -425,10 +511,8 @@ def _resolve(study: Study, profile: str) -> Spec:
     if zipped and len({len(v) for v in zipped.values()}) != 1:
         raise ConfigError(pfx + "sweep.zip", {k: len(v) for k, v in zipped.items()}, "lists of one length after merging")
     plot = {**_plot(base.get("plot", {}), "plot"), **_plot(prof.get("plot", {}), pfx + "plot")}
-    reference = {**_reference(base.get("reference", {}), "reference"),
-                 **_reference(prof.get("reference", {}), pfx + "reference")}
     spec = Spec(study.name, str(study.path), profile, coerce("title", base.get("title", study.name), str),
-                methods, seeds, metrics, scenario, hp, run, grid, zipped, plot, reference)
+                methods, seeds, metrics, scenario, run, grid, zipped, plot, options)
     _check_plot(spec, pfx)
     _check_points(spec, pfx)
     return spec
@@ -455,11 +539,8 @@ def _check_plot(spec: Spec, pfx: str) -> None:
 
 
 def _check_points(spec: Spec, pfx: str) -> None:
-    """Every sweep point resolves to a valid scenario and hyperparameter set (cross-field checks)."""
-    from solvers import api
-    from solvers.drl.common import HParams
-
-    drl = any(api.family(m) == "drl" for m in spec.methods)
+    """Every sweep point resolves to a valid scenario and valid options of its methods (cross-field checks)."""
+    used = {api.method(m).options.name: api.method(m).options for m in spec.methods if api.method(m).options}
     for p in spec.points():
         sc = {**spec.scenario, **{k[9:]: v for k, v in p.items() if k.startswith("scenario.")}}
         where = ", ".join(f"{k}={v!r}" for k, v in p.items()) or "the base point"
@@ -468,10 +549,13 @@ def _check_points(spec: Spec, pfx: str) -> None:
         except ConfigError as e:
             raise ConfigError(f"scenario.{e.field}", e.value, f"{e.expected} (at sweep point {where}, profile "
                                                                  f"{spec.profile})") from None
-        if drl:
-            hp = {**spec.hp, **{k[3:]: v for k, v in p.items() if k.startswith("hp.")}}
+        for o in used.values():
+            if not o.sweep:
+                continue  # nothing of it varies over the points: its table was checked whole
+            vals = {**spec.options.get(o.name, {}), **{k[len(o.name) + 1:]: v for k, v in p.items()
+                                                      if k.startswith(o.name + ".")}}
             try:
-                HParams().with_overrides(hp)
+                o.build(vals)
             except ConfigError as e:
                 raise ConfigError(e.field, e.value, f"{e.expected} (at sweep point {where}, profile "
                                                     f"{spec.profile})") from None

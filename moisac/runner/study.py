@@ -127,7 +127,7 @@ def run_study(spec: Spec, cache_root: str | Path | None = None, workers: int = 1
     if not plans:
         return summary
     payloads = [{"job": jp.job(device), "out": str(cache.job_dir(jp.key)), "runs": [r.key for r in jp.runs],
-                 "trajectory": spec.run["trajectory"], "progress": progress and workers <= 1} for jp in plans]
+                 "progress": progress and workers <= 1} for jp in plans]
     bar = tqdm(total=summary.total, initial=summary.total - len(pending), unit="run",
                desc=f"{spec.name} [{spec.profile}]", disable=not progress, file=sys.stderr)
     ex = executor or make_executor(backend, workers, address)

@@ -21,6 +21,7 @@ import numpy as np
 
 from moisac import physics
 from moisac.env import IRSISACEnv
+from moisac.mdp import decode_observation
 from moisac.scenario import Scenario
 
 from .closed_forms import water_filling
@@ -60,33 +61,15 @@ def sum_rate_bound(scenario: Scenario, positions: np.ndarray, nlos: np.ndarray |
 
 
 def future_draws(env: IRSISACEnv, q_u0: np.ndarray, slots: int | None = None) -> dict[str, np.ndarray]:
-    """The users' positions (T, N, 3) and NLoS parts (T, N, M) the environment will draw in its next slots,
-    read from a copy of its generator (the environment itself is not touched). Mirrors the order of
-    `moisac.mdp.BatchMDP.step`: the random-walk step (if any), then ``physics.draw_nlos``."""
-    sc = env.scenario
-    bg = env.np_random.bit_generator
-    g = np.random.Generator(type(bg)())
-    g.bit_generator.state = bg.state
-    T = sc.horizon.slots if slots is None else slots
-    N, M = sc.N, sc.M
-    walk = sc.users.walk_speed * sc.horizon.slot_duration if sc.users.mobility == "random_walk" else 0.0
-    q_u = np.array(q_u0, dtype=float)
-    qs, nl = np.empty((T, N, 3)), np.empty((T, N, M), complex)
-    for t in range(T):
-        if walk > 0:
-            ang = g.uniform(-np.pi, np.pi, size=N)
-            q_u[:, 0] = np.clip(q_u[:, 0] + walk * np.cos(ang), 0, sc.geometry.x_max)
-            q_u[:, 1] = np.clip(q_u[:, 1] + walk * np.sin(ang), 0, sc.geometry.y_max)
-        qs[t] = q_u
-        nl[t] = physics.draw_nlos(g, (N, M))
-    return {"q_u": qs, "nlos": nl}
+    """The users' positions (T, N, 3) and NLoS parts (T, N, M) the environment will draw in its next slots
+    (from users at ``q_u0 (N, 3)``), read ahead without drawing: `moisac.mdp.BatchMDP.peek_draws`."""
+    T = env.scenario.horizon.slots if slots is None else slots
+    return env.mdp.peek_draws(0, T, q_u=q_u0)
 
 
 def users_from_obs(scenario: Scenario, obs: np.ndarray) -> np.ndarray:
-    """q_u (N, 3) from an observation [t/T, q_r, q_u.., q_g] (scaled as `moisac.mdp.BatchMDP.observation`)."""
-    g = scenario.geometry
-    scale = np.array([g.x_max, g.y_max, max(g.x_max, g.y_max)])
-    return np.asarray(obs[4:4 + 3 * scenario.N], float).reshape(scenario.N, 3) * scale
+    """q_u (N, 3) from an observation [t/T, q_r, q_u.., q_g] (`moisac.mdp.decode_observation`)."""
+    return decode_observation(obs, scenario)["q_u"]
 
 
 def episode_draws(scenario: Scenario, seed: int) -> dict[str, np.ndarray]:

@@ -1,25 +1,13 @@
 """The hybrid method (issue 4, item 6): a DRL agent flies the UAV, a per-slot solver sets W and theta.
 
-`FlightOnlyVecEnv` is K copies of the MDP whose action is only ``(speed, yaw)`` in ``[-1, 1]^2``, decoded
-like the last two entries of the full action (``v = (a + 1)/2 V_max``, ``yaw = pi a``). Every slot, for
-each copy, it
-
-1. places the slot exactly as the MDP will: the move of Eq. 15 from the decoded (v, yaw), clipped to
-   the area; the scored position is the one after the move under ``mdp.evaluate_at="after_move"``, the
-   one before it otherwise;
-2. builds that slot's channels with the chosen knowledge: ``"los"``: the mean (LoS) channel at the
-   known positions (UAV, the users as last observed, target), what a position-only agent knows;
-   ``"full"``: the slot's actual channel, the users' random-walk step and the NLoS draw read ahead from
-   a copy of the copy's generator (as `bounds.future_draws`), so it is exactly the environment's draw;
-3. solves (W, theta) for the zeta-weighted slot objective ``f = zeta1 eta1 R^U + zeta2 eta2 10 log10 G``
-   (`fast_weighted`; solver ``"tradeoff"``: the full `ao.tradeoff` sweep, ~50x slower, for checking);
-4. encodes the full action with `solvers.heuristic.encode_action` (the agent's two entries kept as they
-   are) and steps a wrapped `moisac.vec.BatchedIRSISACEnv`, which scores it exactly as any method's.
-
-Observations, rewards, terminations, infos (same keys), autoreset (NEXT_STEP), seeding and the ``_rngs``
-list are those of the wrapped environment. ``last_solution`` holds the last slot's W, theta, scored
-position and the solver's own prediction (pred_rate, pred_gain, value): equal to the environment's
-numbers under "full" knowledge.
+The environment is `moisac.wrappers.FlightOnlyVecEnv` (K copies of the MDP whose action is only
+``(speed, yaw)``; its module docstring gives the slot's order: the move of Eq. 15, the slot's channels
+under "los" or "full" knowledge, the beamformer, `moisac.mdp.encode_action`, the wrapped environment's
+step). This module gives it its beamformer, `SlotBeamformer`: for each copy, (W, theta) for the
+zeta-weighted slot objective ``f = zeta1 eta1 R^U + zeta2 eta2 10 log10 G`` (`fast_weighted`; solver
+``"tradeoff"``: the full `ao.tradeoff` sweep, ~50x slower, for checking), with the solver's own
+prediction (pred_rate, pred_gain, value; equal to the environment's numbers under "full" knowledge).
+`FlightOnlyVecEnv` here is that wrapper with this beamformer, built from scenarios.
 
 `fast_weighted`, batched over the copies: the best in f of the closed-form sensing optimum
 (`closed_forms.sensing_closed_form`, optimal when zeta1 eta1 = 0) and of a short alternation run from two
@@ -44,26 +32,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
 
-from moisac import physics
-from moisac.mdp import BatchMDP, decode_action
+from moisac import physics, wrappers
 from moisac.scenario import Scenario
 from moisac.vec import BatchedIRSISACEnv
-from solvers.heuristic import encode_action
 
 from .ao import tradeoff
 from .closed_forms import sensing_closed_form
 from .irs_step import irs_elementwise_weighted
 from .slot import Slot, SlotWeights, full_power
 
-__all__ = ["FlightOnlyVecEnv", "FastConfig", "SlotSolution", "fast_weighted", "wmmse_weighted",
+__all__ = ["FlightOnlyVecEnv", "SlotBeamformer", "FastConfig", "SlotSolution", "fast_weighted", "wmmse_weighted",
            "KNOWLEDGE", "SOLVERS"]
 
-KNOWLEDGE = ("los", "full")
+KNOWLEDGE = wrappers.KNOWLEDGE
 SOLVERS = ("fast", "tradeoff")
 
 
@@ -201,110 +184,39 @@ def _tradeoff_solve(slot: Slot, weights: SlotWeights) -> SlotSolution:
                         np.array([o.value for o in outs]), W, th)
 
 
-class FlightOnlyVecEnv(VectorEnv):
-    """K copies of the MDP where the agent's action is only (speed, yaw) in [-1, 1]^2 (decoded like the last
-    two entries of the full action: v = (a+1)/2 V_max, yaw = pi a) and, every slot, a fast per-slot solver
-    sets W and theta for the zeta-weighted slot objective zeta1 eta1 R + zeta2 eta2 10log10 G at the slot's
-    scoring position (mdp.evaluate_at: after_move -> the position after the move). See the module docstring.
+class SlotBeamformer:
+    """The hybrid's beamformer (`moisac.wrappers.FlightOnlyVecEnv`): ``(channels) -> W, theta`` per copy.
 
-    ``knowledge``: "los" or "full"; ``solver``: "fast" (`fast_weighted`, sized by ``config``) or "tradeoff".
-    Other keywords (``vector_reward``) go to the wrapped `moisac.vec.BatchedIRSISACEnv` (``self.env``).
+    For the K copies of ``scenarios``, given one slot's `physics.Channels` (leading dimension K), it solves
+    (W (K, M, N), theta (K, L)) for each copy's zeta-weighted slot objective with ``solver`` "fast"
+    (`fast_weighted`, sized by ``config``, warm-started from the copy's previous solution) or "tradeoff"
+    (`_tradeoff_solve`), and returns them with the solver's ``pred_rate``, ``pred_gain`` and ``value``
+    (K,). Copies sharing (P_max, sigma^2, weights) are solved in one batched call (usually all of them).
+    `reset` forgets the warm starts (at every episode start).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
-
-    def __init__(self, scenarios: Scenario | Sequence[Scenario] | None = None, num_envs: int | None = None,
-                 knowledge: str = "los", solver: str = "fast", config: FastConfig | None = None, **kw: Any):
-        if knowledge not in KNOWLEDGE:
-            raise ValueError(f"knowledge must be one of {KNOWLEDGE}, got {knowledge!r}")
+    def __init__(self, scenarios: Sequence[Scenario], solver: str = "fast", config: FastConfig | None = None):
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-        self.env = BatchedIRSISACEnv(scenarios, num_envs, **kw)
-        self.knowledge, self.solver = knowledge, solver
-        self.config = config or FastConfig()
-        self.scenarios = self.env.scenarios
-        self.num_envs = self.env.num_envs
-        self.vector_reward = self.env.vector_reward
-        self.single_observation_space = self.env.single_observation_space
-        self.observation_space = self.env.observation_space
-        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        if self.vector_reward:
-            self.single_reward_space = self.env.single_reward_space
-            self.reward_space = self.env.reward_space
-        # Copies sharing (P_max, sigma^2, weights) are solved in one batched call (usually all of them).
+        self.solver, self.config = solver, config or FastConfig()
+        scs = list(scenarios)
+        self.K, self.M, self.N, self.L = len(scs), scs[0].M, scs[0].N, scs[0].L
         groups: dict[tuple, list[int]] = {}
-        for k, s in enumerate(self.scenarios):
+        for k, s in enumerate(scs):
             groups.setdefault((s.bs.p_max, s.channel.noise_power, SlotWeights.of(s)), []).append(k)
-        self._groups = [(np.array(ix), physics.LinkParams.of([self.scenarios[k] for k in ix]), w, noise, p)
-                        for (p, noise, w), ix in groups.items()]
+        self._groups = [(np.array(ix), w, noise, p) for (p, noise, w), ix in groups.items()]
         self._warm: tuple[np.ndarray, np.ndarray] | None = None
-        self._scratch: dict[type, np.random.Generator] = {}
-        self._zeros = np.zeros((self.num_envs, self.mdp.action_dim))
-        self.last_solution: dict[str, np.ndarray] | None = None
 
-    # -- the wrapped environment's state ----------------------------------------------------------
-    @property
-    def mdp(self) -> BatchMDP:
-        return self.env.mdp
+    def reset(self) -> None:
+        self._warm = None
 
-    @property
-    def _rngs(self) -> list[np.random.Generator] | None:
-        """The wrapped environment's generators (the same objects: setting their states in place works)."""
-        return self.env._rngs
-
-    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
-        """As `BatchedIRSISACEnv.reset`; also forgets the warm starts."""
-        self._warm, self.last_solution = None, None
-        return self.env.reset(seed=seed, options=options)
-
-    # -- one slot ---------------------------------------------------------------------------------
-    def _peek(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(q_u (N, 3), nlos (N, M)) that copy k's next step will draw, from a copy of its generator
-        (in the order of `BatchMDP.step`: the users' random-walk step if any, then `physics.draw_nlos`)."""
-        m, bg = self.mdp, self._rngs[k].bit_generator
-        g = self._scratch.get(type(bg))
-        if g is None:
-            g = self._scratch[type(bg)] = np.random.Generator(type(bg)())
-        g.bit_generator.state = bg.state
-        q_u = m.q_u[k].copy()
-        if m.walk[k] > 0:
-            ang = g.uniform(-np.pi, np.pi, size=m.N)
-            d = m.walk[k] * m.t_d[k]
-            q_u[:, 0] = np.clip(q_u[:, 0] + d * np.cos(ang), 0, m.area[k, 0])
-            q_u[:, 1] = np.clip(q_u[:, 1] + d * np.sin(ang), 0, m.area[k, 1])
-        return q_u, physics.draw_nlos(g, (m.N, m.M))
-
-    def scored_positions(self, flight: np.ndarray) -> np.ndarray:
-        """The positions (K, 3) at which the next slot is scored for flight actions (K, 2) in [-1, 1]: Eq. 15
-        from the decoded (v, yaw), clipped to the area, as `BatchMDP.step` computes it."""
-        m = self.mdp
-        a = self._zeros.copy()
-        a[:, -2:] = flight
-        _, _, v, yaw = decode_action(a, m.M, m.N, m.L, m.p_max, m.v_max)
-        q_old = m.q_r.copy()
-        xy = q_old[:, :2] + (v * m.t_d)[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
-        q_new = q_old.copy()
-        q_new[:, :2] = np.clip(xy, 0.0, m.area)
-        return np.where(m.after_move[:, None], q_new, q_old)
-
-    def solve(self, flight: np.ndarray) -> dict[str, np.ndarray]:
-        """W (K, M, N) and theta (K, L) for the next slot under flight actions (K, 2), with the scored
-        position and the solver's prediction (pred_rate, pred_gain, value); updates the warm starts."""
-        m, K = self.mdp, self.num_envs
-        q_eval = self.scored_positions(flight)
-        if self.knowledge == "full":
-            peeks = [self._peek(k) for k in range(K)]
-            q_u, nlos = np.stack([p[0] for p in peeks]), np.stack([p[1] for p in peeks])
-        else:
-            q_u, nlos = m.q_u.copy(), None
-        W, th = np.empty((K, m.M, m.N), complex), np.empty((K, m.L))
+    def __call__(self, ch: physics.Channels) -> dict[str, np.ndarray]:
+        K = self.K
+        W, th = np.empty((K, self.M, self.N), complex), np.empty((K, self.L))
         Ww, thw = np.empty_like(W), np.empty_like(th)
         out = {k: np.empty(K) for k in ("pred_rate", "pred_gain", "value")}
-        for ix, link, weights, noise, p_max in self._groups:
-            ch = physics.channels(link, q_eval[ix], None, q_u=q_u[ix], q_g=m.q_g[ix],
-                                  nlos=None if nlos is None else nlos[ix])
-            slot = Slot.of(ch, noise, p_max)
+        for ix, weights, noise, p_max in self._groups:
+            slot = Slot.of(physics.Channels(*(np.asarray(x)[ix] for x in ch)), noise, p_max)
             if self.solver == "fast":
                 warm = None if self._warm is None else (self._warm[0][ix], self._warm[1][ix])
                 sol = fast_weighted(slot, weights, warm, self.config)
@@ -313,23 +225,24 @@ class FlightOnlyVecEnv(VectorEnv):
             W[ix], th[ix], Ww[ix], thw[ix] = sol.W, sol.theta, sol.W_warm, sol.theta_warm
             out["pred_rate"][ix], out["pred_gain"][ix], out["value"][ix] = sol.rate, sol.gain, sol.value
         self._warm = (Ww, thw)
-        return {"W": W, "theta": th, "position": q_eval, **out}
+        return {"W": W, "theta": th, **out}
 
-    def step(self, actions):
-        if self._rngs is None:
-            raise RuntimeError("call reset() before step()")
-        K = self.num_envs
-        if self.env._needs_reset:  # NEXT_STEP autoreset: the wrapped env only resets, actions are ignored
-            self._warm, self.last_solution = None, None
-            return self.env.step(self._zeros)
-        flight = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
-        if flight.shape != (K, 2):
-            raise ValueError(f"actions must have shape {(K, 2)}, got {flight.shape}")
-        sol = self.solve(flight)
-        a = encode_action(sol["W"], sol["theta"], np.zeros(K), np.zeros(K), 1.0)
-        a[:, -2:] = flight  # the agent's entries as they are: the env decodes the (v, yaw) solved for
-        self.last_solution = sol
-        return self.env.step(a)
 
-    def close_extras(self, **kwargs: Any) -> None:
-        self.env.close()
+class FlightOnlyVecEnv(wrappers.FlightOnlyVecEnv):
+    """`moisac.wrappers.FlightOnlyVecEnv` over a `moisac.vec.BatchedIRSISACEnv` of ``scenarios`` with the
+    per-slot solver `SlotBeamformer` (module docstring): the agent flies (speed, yaw in [-1, 1]^2), the
+    solver sets W and theta for the zeta-weighted slot objective at the slot's scoring position.
+
+    ``knowledge``: "los" or "full"; ``solver``: "fast" (`fast_weighted`, sized by ``config``) or "tradeoff".
+    Other keywords (``vector_reward``) go to the wrapped environment (``self.env``).
+    """
+
+    def __init__(self, scenarios: Scenario | Sequence[Scenario] | None = None, num_envs: int | None = None,
+                 knowledge: str = "los", solver: str = "fast", config: FastConfig | None = None, **kw: Any):
+        if knowledge not in KNOWLEDGE:
+            raise ValueError(f"knowledge must be one of {KNOWLEDGE}, got {knowledge!r}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        env = BatchedIRSISACEnv(scenarios, num_envs, **kw)
+        super().__init__(env, SlotBeamformer(env.scenarios, solver, config), knowledge)
+        self.solver, self.config = solver, self.beamformer.config

@@ -3,10 +3,12 @@
 A per-slot method does not plan, so the UAV is flown by a simple rule and every slot's (W, theta)
 comes from the trade-off sweep `ao.tradeoff` for the zeta-weighted slot objective:
 
-* ``ao-hover``: the best point of a coarse grid for the steady-state slot objective (mean / LoS
+The registry (`solvers.api`) names the methods and the flight rule each one uses (`FLIGHTS`):
+
+* ``ao-hover`` (rule "hover"): the best point of a coarse grid for the steady-state slot objective (mean / LoS
   channels; hovering costs the same energy everywhere, so only f matters), reached in a straight line
   at the least-power speed (`solvers.heuristic.min_power_speed`), then held.
-* ``ao-greedy``: each slot, the (speed, yaw) of a small grid that maximises the next slot's objective
+* ``ao-greedy`` (rule "greedy"): each slot, the (speed, yaw) of a small grid that maximises the next slot's objective
   ``f + zeta3 eta3 E'(v) - PV [the move leaves the area]``.
 
 Grid candidates are scored by a cheap proxy (`proxy_values`: the better of the closed-form sensing
@@ -39,9 +41,32 @@ from .closed_forms import sensing_closed_form, wmmse
 from .irs_step import irs_elementwise_weighted
 from .slot import Slot, SlotWeights, power, slot_from_scenario
 
-__all__ = ["EpisodeConfig", "run_episode", "proxy_values", "hover_point", "METHODS"]
+__all__ = ["EpisodeConfig", "run_episode", "proxy_values", "hover_point", "FLIGHTS", "METHODS"]
 
-METHODS = ("ao-hover", "ao-greedy")
+FLIGHTS = ("hover", "greedy")  # the flight rules implemented here; a convex method names its rule
+
+
+def _flight(method: str) -> str:
+    """The flight rule of a method: its registry record's ``extra["flight"]`` (`solvers.api`), or a
+    rule named directly."""
+    if method in FLIGHTS:
+        return method
+    from solvers import api
+
+    m = api.REGISTRY.get(method)
+    rule = m.extra.get("flight") if m is not None else None
+    if rule not in FLIGHTS:
+        raise ValueError(f"method must be one of {list(api.methods(family='convex'))} (or a flight rule "
+                         f"{FLIGHTS}), got {method!r}")
+    return rule
+
+
+def __getattr__(name: str):
+    if name == "METHODS":  # the registered convex methods (solvers.api.REGISTRY)
+        from solvers import api
+
+        return api.methods(family="convex")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -110,8 +135,7 @@ def run_episode(method: str, scenario: Scenario, seed: int, channel_knowledge: s
     reward (T,) and start (3,) as the DRL rollout, plus W (T, M, N), theta (T, L), speed, yaw, the
     solver's own prediction pred_rate / pred_gain / value (equal to the environment's numbers for "full"
     knowledge), and the per-slot bounds gain_bound (linear) and rate_bound (realised channel)."""
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    flight = _flight(method)
     if channel_knowledge not in ("full", "los"):
         raise ValueError(f"channel_knowledge must be 'full' or 'los', got {channel_knowledge!r}")
     cfg = config or EpisodeConfig()
@@ -129,7 +153,7 @@ def run_episode(method: str, scenario: Scenario, seed: int, channel_knowledge: s
     draws = future_draws(env, users_from_obs(sc, obs))  # read ahead on a copy; used only for "full"
     T = sc.horizon.slots
 
-    if method == "ao-hover":
+    if flight == "hover":
         hover = hover_point(sc, users_from_obs(sc, obs), cfg)
     else:
         speeds = cfg.greedy_speeds if cfg.greedy_speeds is not None else (v_star, min(2 * v_star, v_max))
@@ -148,7 +172,7 @@ def run_episode(method: str, scenario: Scenario, seed: int, channel_knowledge: s
     for t in range(T):
         q_u = draws["q_u"][t] if channel_knowledge == "full" else users_from_obs(sc, obs)
         nlos = draws["nlos"][t] if channel_knowledge == "full" else None
-        if method == "ao-hover":
+        if flight == "hover":
             delta = hover - q[:2]
             dist = float(np.hypot(*delta))
             v = min(v_star, dist / t_d)

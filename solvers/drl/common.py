@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import difflib
+import functools
+import inspect
+import re
+import textwrap
 import typing
 from dataclasses import dataclass
 from typing import Any, Literal, Mapping, Sequence
@@ -12,75 +18,105 @@ from torch import Tensor, nn
 
 from moisac.scenario import ConfigError, coerce  # one type checker for every config in the project
 
-__all__ = ["HParams", "make_generators", "randn", "soft_update", "resolve_dtype"]
+__all__ = ["HParams", "hp_docs", "format_hp_help", "make_generators", "randn", "soft_update", "resolve_dtype"]
 
 
 @dataclass(frozen=True)
 class HParams:
     """Hyperparameters of every DRL method. Paper values where it gives them (Table I, Sec. V-A);
-    the rest are **(choice)** defaults, each overridable (``--hp name=value``)."""
+    the rest are **(choice)** defaults, each overridable (``--hp name=value``).
 
-    algo: Literal["gdmddpg", "sac"] = "gdmddpg"  # the agent class; presets set the switches below
-    actor: Literal["diffusion", "mlp"] = "diffusion"  # GDMDDPG switch: diffusion (GDM) or MLP actor
-    exploration_noise: bool = True  # GDMDDPG switch: the TD3-style noise perturbation (Eq. 42)
-    replay: Literal["uniform", "per", "ere", "rper"] = "rper"  # GDMDDPG switch: replay sampling
-    actor_lr: float = 5e-4  # the best learning rate of Fig. 4(a)
+    Each field's docstring (the string under it) is its help text: `hp_docs`, `format_hp_help`
+    (``moisac train --list-hp``) and the error for an unknown name read them."""
+
+    algo: Literal["gdmddpg", "sac"] = "gdmddpg"
+    """The agent class; the presets set the switches below."""
+    actor: Literal["diffusion", "mlp"] = "diffusion"
+    """GDMDDPG switch: the diffusion (GDM) or the MLP actor."""
+    exploration_noise: bool = True
+    """GDMDDPG switch: the TD3-style noise perturbation of the actions (Eq. 42)."""
+    replay: Literal["uniform", "per", "ere", "rper"] = "rper"
+    """GDMDDPG switch: the replay sampling scheme."""
+    actor_lr: float = 5e-4
+    """The actor's learning rate (the best of Fig. 4(a))."""
     critic_lr: float = 5e-4
+    """The critic's learning rate."""
     gamma: float = 0.99
-    tau: float = 0.005  # soft target update epsilon (Eq. 29)
-    batch_size: int = 128  # B
-    buffer_size: int = 100_000  # B_max
-    hidden: int = 256  # denoiser, MLP actor and critic widths (choice for the denoiser)
-    diffusion_steps: int = 5  # G (choice)
+    """The discount factor."""
+    tau: float = 0.005
+    """The soft target update's epsilon (Eq. 29)."""
+    batch_size: int = 128
+    """B, the transitions per gradient step."""
+    buffer_size: int = 100_000
+    """B_max, the replay buffer's capacity."""
+    hidden: int = 256
+    """The width of the denoiser, the MLP actor and the critic (choice for the denoiser)."""
+    diffusion_steps: int = 5
+    """(choice) G, the steps of the diffusion actor's reverse chain."""
     schedule: Literal["vp", "linear", "cosine"] = "vp"
-    # (choice) clip the x_0 estimate inside each reverse step, as the reference GDM implementation
-    # does (see diffusion.reverse_chain); False is MODEL.md's literal Eq. 39, which with the VP
-    # schedule saturates ~94% of the untrained actor's outputs at +-1, where the clip has no gradient.
+    """The diffusion noise schedule."""
     clip_denoised: bool = True
-    noise_sigma: float = 0.2  # sigma^ of Eq. 42 (choice)
-    noise_clip: float = 0.5  # b of Eq. 42 (choice)
-    # (choice) the noise perturbation's sigma on the beam entries (W, theta) is beam_noise_scale *
-    # noise_sigma; the speed and yaw keep noise_sigma. 1 is the paper (one sigma for every entry).
+    """(choice) Clip the x_0 estimate inside each reverse step, as the reference GDM implementation does
+    (see diffusion.reverse_chain); False is MODEL.md's literal Eq. 39, which with the VP schedule
+    saturates ~94% of the untrained actor's outputs at +-1, where the clip has no gradient."""
+    noise_sigma: float = 0.2
+    """(choice) sigma^ of the noise perturbation (Eq. 42)."""
+    noise_clip: float = 0.5
+    """(choice) b, the clip of the noise perturbation (Eq. 42)."""
     beam_noise_scale: float = 1.0
-    f_min: int = 3000  # RPER F_min (Table I)
-    rho: float = 0.996  # ERE recency (MODEL.md)
+    """(choice) The noise perturbation's sigma on the beam entries (W, theta) is beam_noise_scale *
+    noise_sigma; the speed and yaw keep noise_sigma. 1 is the paper (one sigma for every entry)."""
+    f_min: int = 3000
+    """RPER's F_min, the smallest window of recent transitions sampled from (Eq. 43, Table I)."""
+    rho: float = 0.996
+    """The recency rho of ERE and RPER, how fast the sampled window shrinks (Eq. 43, MODEL.md)."""
     beta1: float = 0.6
+    """The priority exponent of PER and RPER (Eq. 45)."""
     beta2_start: float = 0.4
+    """The importance-weight exponent at the start of training (Eq. 46), annealed linearly to beta2_end."""
     beta2_end: float = 1.0
-    learning_starts: int = 1000  # (choice) transitions collected with uniform random actions before updates
-    updates_per_step: int = 1  # one update per slot, as the paper
-    sac_init_alpha: float = 1.0  # (choice) SAC's initial temperature, learned towards target entropy -A
+    """The importance-weight exponent at the end of training (Eq. 46)."""
+    learning_starts: int = 1000
+    """(choice) Transitions collected with uniform random actions before the first update."""
+    updates_per_step: int = 1
+    """Gradient steps per slot (one, as the paper)."""
+    sac_init_alpha: float = 1.0
+    """(choice) SAC's initial temperature, learned towards the target entropy -A."""
     alpha_lr: float = 5e-4
-    # (choice) weight-conditioned training (TrainSpec.conditioning = "zeta"): each episode's zeta is drawn from
-    # Dirichlet(zeta_alpha, zeta_alpha, zeta_alpha); 1 is uniform on the simplex, < 1 favours its corners.
+    """SAC's temperature learning rate."""
     zeta_alpha: float = 1.0
+    """(choice) Weight-conditioned training (TrainSpec.conditioning = "zeta"): each episode's zeta is drawn
+    from Dirichlet(zeta_alpha, zeta_alpha, zeta_alpha); 1 is uniform on the simplex, < 1 favours its
+    corners."""
     # -- how the learners cope with this task (issue 10); the paper's form is the first value of each --
-    # (choice) the critic's structure: "mlp" is the paper's one network Q(s, a); "split" is
-    # Q = r^(s, a) + C(s, speed, yaw), exact because the beam never moves the UAV (nets.SplitCritic).
     critic: Literal["mlp", "split"] = "split"
-    # (choice) what the critic sees of the action: "raw" entries (the paper) or "decoded" ones,
-    # W / ||W||_F and cos / sin of every phase and of the yaw (nets.ActionFeatures).
+    """(choice) The critic's structure: "mlp" is the paper's one network Q(s, a); "split" is
+    Q = r^(s, a) + C(s, speed, yaw), exact because the beam never moves the UAV (nets.SplitCritic)."""
     critic_input: Literal["raw", "decoded"] = "decoded"
-    critic_layer_norm: bool = False  # LayerNorm on the critic's hidden layers
-    n_step: int = 1  # n-step TD targets (replay.ReplayBuffer._n_step); 1 is the paper's one-step target
-    # (choice) how a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
-    # actor, the final clip for the diffusion chain) or "structured" (the beam's direction, phases and
-    # yaw wrapped modulo their period, the speed boxed; nets.ActionHead). SAC keeps its tanh.
+    """(choice) What the critic sees of the action: "raw" entries (the paper) or "decoded" ones,
+    W / ||W||_F and cos / sin of every phase and of the yaw (nets.ActionFeatures)."""
+    critic_layer_norm: bool = False
+    """LayerNorm on the critic's hidden layers."""
+    n_step: int = 1
+    """n-step TD targets (replay.ReplayBuffer._n_step); 1 is the paper's one-step target."""
     actor_out: Literal["box", "structured"] = "structured"
-    # Weight of a penalty action_l2 * mean(u^2) on the actor's pre-squash output u where a box bounds
-    # it (the MLP actor's pre-tanh values, the diffusion chain's excess beyond +-1); 0 is the paper.
+    """(choice) How a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
+    actor, the final clip for the diffusion chain) or "structured" (the beam's direction, phases and
+    yaw wrapped modulo their period, the speed boxed; nets.ActionHead). SAC keeps its tanh."""
     action_l2: float = 0.0
-    # (choice) the diffusion actor's nonlinearity on the predicted eps: "tanh" is the paper's Eq. 39;
-    # "none" as GDMOPT and Diffusion-QL (a bounded eps cannot cancel the chain's noise, so the actor
-    # stays noisy and saturates; x_0 is still clipped inside the chain with clip_denoised).
+    """Weight of a penalty action_l2 * mean(u^2) on the actor's pre-squash output u where a box bounds
+    it (the MLP actor's pre-tanh values, the diffusion chain's excess beyond +-1); 0 is the paper."""
     eps_squash: Literal["tanh", "none"] = "none"
+    """(choice) The diffusion actor's nonlinearity on the predicted eps: "tanh" is the paper's Eq. 39;
+    "none" as GDMOPT and Diffusion-QL (a bounded eps cannot cancel the chain's noise, so the actor
+    stays noisy and saturates; x_0 is still clipped inside the chain with clip_denoised)."""
 
     def with_overrides(self, d: Mapping[str, Any], prefix: str = "hp") -> "HParams":
         hints = typing.get_type_hints(HParams)
         vals = {}
         for k, v in d.items():
             if k not in hints:
-                raise ConfigError(f"{prefix}.{k}", v, f"one of the hyperparameters {sorted(hints)}")
+                raise ConfigError(f"{prefix}.{k}", v, _unknown_name(k))
             vals[k] = coerce(f"{prefix}.{k}", v, hints[k])
         out = dataclasses.replace(self, **vals)
         out.validate(prefix)
@@ -100,6 +136,57 @@ class HParams:
         for name in ("noise_sigma", "noise_clip", "learning_starts", "action_l2", "beam_noise_scale"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{prefix}.{name}", getattr(self, name), "a number >= 0")
+
+
+@functools.lru_cache(maxsize=None)
+def hp_docs() -> dict[str, str]:
+    """{field name: its docstring, on one line} for every `HParams` field, in declaration order."""
+    docs, name = {}, None
+    for node in ast.parse(textwrap.dedent(inspect.getsource(HParams))).body[0].body:
+        if isinstance(node, ast.AnnAssign):
+            name = node.target.id
+        elif name and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            docs[name], name = " ".join(str(node.value.value).split()), None
+        else:
+            name = None
+    return {f.name: docs.get(f.name, "") for f in dataclasses.fields(HParams)}
+
+
+def _type_name(t: Any) -> str:
+    if typing.get_origin(t) is Literal:
+        return "|".join(str(a) for a in typing.get_args(t))
+    return getattr(t, "__name__", str(t))
+
+
+def format_hp_help(width: int = 100) -> str:
+    """A table of every hyperparameter: name, type, default and its docstring (wrapped to `width`)."""
+    hints, docs = typing.get_type_hints(HParams), hp_docs()
+    rows = [(f.name, _type_name(hints[f.name]), repr(f.default)) for f in dataclasses.fields(HParams)]
+    w = [max(len(r[i]) for r in rows + [("name", "type", "default")]) for i in range(3)]
+    indent = sum(w) + 6
+    lines = [f"{'name':<{w[0]}}  {'type':<{w[1]}}  {'default':<{w[2]}}  meaning", "-" * width]
+    for name, typ, default in rows:
+        doc = textwrap.wrap(docs[name], max(width - indent, 30)) or [""]
+        lines.append(f"{name:<{w[0]}}  {typ:<{w[1]}}  {default:<{w[2]}}  {doc[0]}")
+        lines += [" " * indent + d for d in doc[1:]]
+    return "\n".join(lines)
+
+
+def _short(doc: str, n: int = 80) -> str:
+    """The first sentence of a field's doc, without its "(choice)" mark, at most `n` characters."""
+    first = re.split(r"\.\s+(?=[A-Z\"(])", doc.removeprefix("(choice) "))[0].rstrip(".")
+    return first if len(first) <= n else first[: n - 3].rstrip() + "..."
+
+
+def _unknown_name(name: str) -> str:
+    """What ConfigError says it expected instead of the unknown hyperparameter `name`."""
+    docs = hp_docs()
+    close = difflib.get_close_matches(name, list(docs), n=2, cutoff=0.7)
+    more = "`moisac train --list-hp` lists every one with its type, default and meaning"
+    if close:
+        maybe = " or ".join(f"{c} ({_short(docs[c])})" for c in close)
+        return f"a hyperparameter name: did you mean {maybe}? ({more})"
+    return f"one of the hyperparameters {', '.join(docs)} ({more})"
 
 
 def resolve_dtype(name: str) -> torch.dtype:

@@ -3,7 +3,7 @@ carry signal, is the actor stuck at its bounds? (`moisac diagnose RUN_DIR`.)
 
 Every number comes from N held-out greedy episodes per agent (default 3): environment seeds
 2_000_003 + 1000 seed_k + e (e = 0..N-1), which neither training (seed_k, then autoreset) nor
-evaluation (1_000_003 + 1000 seed_k + e) uses. The policy acts without exploration noise
+evaluation (`solvers.conventions.eval_seed(seed_k, e)`) uses. The policy acts without exploration noise
 (``agent.act(obs, explore=False)``); the diffusion actor stays stochastic through its chain noise, which
 is drawn from streams of its own (seed_k + 2_000_029), so the diagnosis does not move training streams.
 Each slot t = 0..T-1 records s_t, a_t, r_t and the beam part of the reward r_beam_t = zeta1 eta1 R^U +
@@ -62,6 +62,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
+from .agent import RandomAgent
 from .common import make_generators, resolve_dtype
 from .sac import SAC
 
@@ -113,7 +114,7 @@ def _held_out_seeds(spec, episodes: int) -> list[list[int]]:
 # -- the held-out greedy rollouts --------------------------------------------------------------------
 def _pre_squash_fn(agent) -> tuple[str, float, Callable] | None:
     """(kind, threshold, f(s (K, B, S), gens) -> (K, B, A)) of the actor's pre-squash output, or None."""
-    if agent is None:
+    if agent is None or not agent.learns:
         return None
     hp = agent.hp
     if hp.algo == "sac":
@@ -137,7 +138,9 @@ def _rollouts(spec, agent, env_seeds: Sequence[Sequence[int]], pre_squash: bool 
     T = spec.scenarios[0].horizon.slots
     gens = make_generators([s + ACTOR_NOISE for s in spec.seeds], spec.device)
     pre = _pre_squash_fn(agent) if pre_squash else None
-    rng = np.random.default_rng(0)  # agent None: uniform random actions, as train.evaluate
+    if agent is None:  # uniform random actions, as the random method's evaluation
+        agent = RandomAgent(spec.seeds, A, spec.device, dt)
+    agent.begin_evaluation()
     keys = ("obs", "act", "reward", "r_beam", "rate", "gain_db", "energy", "violation", "raw")
     out: dict[str, list] = {k: [] for k in keys}
     for seeds in env_seeds:
@@ -145,22 +148,19 @@ def _rollouts(spec, agent, env_seeds: Sequence[Sequence[int]], pre_squash: bool 
         ep: dict[str, list] = {k: [] for k in keys}
         for _ in range(T):
             s = torch.as_tensor(obs, dtype=dt, device=spec.device)
-            if agent is None:
-                a = rng.uniform(-1, 1, size=(spec.K, A))
-            else:
-                before = [g.get_state() for g in gens]
-                a = agent.act(s, explore=False, gens=gens).cpu().numpy()
-                after = [g.get_state() for g in gens]
-                if pre is not None:  # the same chain noise again: the raw values behind this very action
-                    for g, st in zip(gens, before):
-                        g.set_state(st)
-                    try:
-                        with torch.no_grad():
-                            ep["raw"].append(pre[2](s[:, None, :], gens)[:, 0, :].cpu().numpy())
-                    except TypeError:  # an actor without return_raw: skip the pre-squash part
-                        pre, ep["raw"], out["raw"] = None, [], []
-                    for g, st in zip(gens, after):
-                        g.set_state(st)
+            before = [g.get_state() for g in gens]
+            a = agent.act(s, explore=False, gens=gens).cpu().numpy()
+            after = [g.get_state() for g in gens]
+            if pre is not None:  # the same chain noise again: the raw values behind this very action
+                for g, st in zip(gens, before):
+                    g.set_state(st)
+                try:
+                    with torch.no_grad():
+                        ep["raw"].append(pre[2](s[:, None, :], gens)[:, 0, :].cpu().numpy())
+                except TypeError:  # an actor without return_raw: skip the pre-squash part
+                    pre, ep["raw"], out["raw"] = None, [], []
+                for g, st in zip(gens, after):
+                    g.set_state(st)
             obs2, r, _, _, info = env.step(a)
             ep["obs"].append(obs)
             ep["act"].append(a)
@@ -257,7 +257,7 @@ def action_stats(spec, agent, episodes: int = 3, seeds: Sequence | None = None) 
 
     ``seeds``: the environment seeds, one entry per episode, each an int (every agent) or K ints; it
     sets the number of episodes (``episodes`` is then ignored). Default: 2_000_003 + 1000 seed_k + e.
-    ``agent`` None rolls uniform random actions."""
+    ``agent`` None (or the random method's `RandomAgent`) rolls uniform random actions."""
     if seeds is None:
         env_seeds = _held_out_seeds(spec, episodes)
     else:
@@ -280,7 +280,7 @@ def diagnose(spec, agent, episodes: int = 3) -> dict[str, Any]:
     None)} or None; "behaviour": {return,
     rate, gain_db, energy, penalties}; "alpha" (SAC's temperature, else None). Undefined numbers are None.
     """
-    if agent is None:
+    if agent is None or not agent.learns:
         raise ValueError(f"method {spec.method!r} has no networks: nothing to diagnose")
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

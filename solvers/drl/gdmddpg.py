@@ -61,6 +61,8 @@ class DiffusionActor(torch.nn.Module):
 class GDMDDPG:
     """K independent agents; agent k draws only from its own generator (seeded by seeds[k])."""
 
+    learns = True  # a `solvers.drl.agent.Agent` that learns
+
     def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
                  lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32,
                  schedules: Sequence[str] | None = None, layout: tuple[int, int, int] | None = None):
@@ -96,6 +98,9 @@ class GDMDDPG:
             noise = randn(gens or self.gens, (self.hp.diffusion_steps, B, self.act_dim), self.dtype, self.device)
             return actor(s, noise, return_raw=return_raw)
         return actor(s, return_raw=return_raw)
+
+    def begin_evaluation(self) -> None:
+        """Nothing to restart: evaluation noise comes from the `gens` passed to `act`."""
 
     @torch.no_grad()
     def act(self, obs: Tensor, explore: bool = True, gens=None) -> Tensor:

@@ -56,16 +56,17 @@ def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon
     lines = []
     for name, knowledge in [("random", "full"), ("ao-hover", "los"), *[(m, "full") for m in methods]]:
         t0 = time.perf_counter()
+        learns = api.method(name).learns  # random runs one episode of the loop; the baselines do not train
         job = api.Job(method=name, scenarios=(sc,) * len(seed_list), seeds=seed_list,
-                      episodes=episodes if api.family(name) == "drl" and name != "random" else 1, hp=dict(hp or {}),
+                      episodes=episodes if learns else 1, hp=dict(hp or {}),
                       eval_episodes=eval_episodes, knowledge=knowledge, device=device)
         res = api.run(job, root / name, progress=True)
         sat = None
-        if api.family(name) == "drl" and name != "random":
+        if learns:
             spec, agent = load_agent(root / name, device=device)
             sat = action_stats(spec, agent, episodes=1)["saturated"]
         label = "ao-hover(los)" if name == "ao-hover" else name
-        line = _line(label, res["eval"], sat)
+        line = _line(label, res.eval, sat)
         print(line, flush=True)
         print(f"  ({label}: {time.perf_counter() - t0:.0f} s wall-clock)", flush=True)
         lines.append(line)

@@ -1,21 +1,9 @@
-"""Named methods: the paper's Fig. 3/5 methods as (hyperparameter, scenario) overrides.
+"""Named DRL methods as (hyperparameter, scenario, TrainSpec) overrides: a view of the method registry.
 
-| preset         | agent    | actor     | noise perturbation | replay  | reward weights zeta |
-| -------------- | -------- | --------- | ------------------ | ------- | ------------------- |
-| ddpg           | GDMDDPG  | mlp       | on (as the paper)  | uniform | scenario's          |
-| sac            | SAC      | gaussian  | (entropy)          | uniform | scenario's          |
-| gdm-ddpg       | GDMDDPG  | diffusion | off                | uniform | scenario's          |
-| gdm-ddpg+np    | GDMDDPG  | diffusion | on                 | uniform | scenario's          |
-| gdmddpg        | GDMDDPG  | diffusion | on                 | rper    | scenario's          |
-| comm-only      | GDMDDPG  | diffusion | on                 | rper    | (1, 0, 0)           |
-| sens-only      | GDMDDPG  | diffusion | on                 | rper    | (0, 1, 0)           |
-| random         | none: uniform random actions                                               |
-| hybrid-sac     | SAC flies (speed, yaw) only; the per-slot solver sets W, theta (LoS knowledge) |
-| hybrid-gdmddpg | GDMDDPG likewise (beyond the paper, issue 4)                                    |
-| gdmddpg-cond   | GDMDDPG  | diffusion | on                 | rper    | drawn, an input (*) |
-
-(*) beyond the paper (issue 6): weight-conditioned, one training for every zeta; each episode draws
-zeta ~ Dirichlet(hp.zeta_alpha) and the networks see it (`solvers.drl.conditioned`).
+Every DRL method is one record in `solvers.api.REGISTRY` (its table of presets is there): its
+`Method.settings` are the HParams switches, `Method.scenario` the scenario overrides (comm-only's
+zeta) and `Method.extra` the TrainSpec fields (the hybrids' action_mode, gdmddpg-cond's conditioning).
+`preset(name)` reads them, so a method registered there (a test's toy preset too) is a preset here.
 """
 
 from __future__ import annotations
@@ -24,28 +12,22 @@ from typing import Any
 
 __all__ = ["PRESETS", "preset"]
 
-PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "ddpg": {"hp": {"algo": "gdmddpg", "actor": "mlp", "exploration_noise": True, "replay": "uniform"}},
-    "sac": {"hp": {"algo": "sac", "replay": "uniform"}},
-    "gdm-ddpg": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": False, "replay": "uniform"}},
-    "gdm-ddpg+np": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "uniform"}},
-    "gdmddpg": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"}},
-    "comm-only": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"},
-                  "scenario": {"reward.zeta": [1.0, 0.0, 0.0]}},
-    "sens-only": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"},
-                  "scenario": {"reward.zeta": [0.0, 1.0, 0.0]}},
-    "random": {"hp": {}},
-    "hybrid-sac": {"hp": {"algo": "sac", "replay": "uniform"}, "spec": {"action_mode": "flight", "knowledge": "los"}},
-    "hybrid-gdmddpg": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"},
-                       "spec": {"action_mode": "flight", "knowledge": "los"}},
-    "gdmddpg-cond": {"hp": {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"},
-                     "spec": {"conditioning": "zeta"}},
-}
+
+def _drl() -> dict[str, Any]:
+    from solvers import api
+
+    return {n: m for n, m in api.REGISTRY.items() if m.trains and m.options is api.HP}
 
 
 def preset(name: str) -> dict[str, dict[str, Any]]:
     """{"hp": {...}, "scenario": {...}, "spec": {...}} of a named method; KeyError lists the names."""
-    if name not in PRESETS:
-        raise KeyError(f"unknown method {name!r}: expected one of {sorted(PRESETS)}")
-    p = PRESETS[name]
-    return {"hp": dict(p.get("hp", {})), "scenario": dict(p.get("scenario", {})), "spec": dict(p.get("spec", {}))}
+    drl = _drl()
+    if name not in drl:
+        raise KeyError(f"unknown method {name!r}: expected one of {sorted(drl)}")
+    return drl[name].preset()
+
+
+def __getattr__(name: str) -> Any:
+    if name == "PRESETS":  # {name: preset}, as registered now
+        return {n: m.preset() for n, m in _drl().items()}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

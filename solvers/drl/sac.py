@@ -24,6 +24,10 @@ __all__ = ["SAC"]
 
 
 class SAC:
+    """K independent SAC agents; agent k draws only from its own generators (seeded by seeds[k])."""
+
+    learns = True  # a `solvers.drl.agent.Agent` that learns
+
     def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
                  lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32, schedules=None,
                  layout: tuple[int, int, int] | None = None):
@@ -47,6 +51,9 @@ class SAC:
 
     def _xi(self, B: int, gens=None) -> Tensor:
         return randn(gens or self.gens, (B, self.act_dim), self.dtype, self.device)
+
+    def begin_evaluation(self) -> None:
+        """Nothing to restart: evaluation noise comes from the `gens` passed to `act`."""
 
     @torch.no_grad()
     def act(self, obs: Tensor, explore: bool = True, gens=None) -> Tensor:

@@ -16,6 +16,7 @@ from scipy import stats
 
 from moisac.env import IRSISACEnv
 from moisac.scenario import Scenario
+from solvers.conventions import eval_seed
 
 from .train import make_spec, train
 
@@ -34,7 +35,7 @@ def _sb3_eval(model, scenario: Scenario, seed: int, episodes: int) -> float:
     rets = []
     for e in range(episodes):
         env = IRSISACEnv(scenario)
-        obs, _ = env.reset(seed=1_000_003 + 1000 * seed + e)  # the seeds moisac's evaluation uses
+        obs, _ = env.reset(seed=eval_seed(seed, e))  # the episodes moisac's evaluation uses
         total, done = 0.0, False
         while not done:
             a, _ = model.predict(obs, deterministic=True)
