@@ -152,7 +152,8 @@ def _cmd_physics(args: argparse.Namespace) -> int:
         return out
 
     print(f"moisac.bench physics: M={sc.M} N={sc.N} L={sc.L}, T={sc.horizon.slots}; env step with K = 1 and "
-          f"K = {K_big} copies, batch {B} slots, loop {n_loop} slots, {reps} repetitions (best / median)")
+          f"K = {K_big} copies ({4 * reps} episodes each), batch {B} slots, loop {n_loop} slots, {reps} "
+          "repetitions (best / median)")
     print(f"machine: {usable} usable of {total} cores ({platform.machine()}, {platform.processor() or 'cpu'}), "
           f"Python {platform.python_version()}, numpy {np.__version__}, OMP_NUM_THREADS="
           f"{os.environ.get('OMP_NUM_THREADS', 'unset')}; load average {_loadavg()}")
@@ -169,8 +170,9 @@ def _cmd_physics(args: argparse.Namespace) -> int:
     print(f"check: fused == composed == loop, max relative difference {err:.1e}; env step == public "
           f"functions {err_env:.1e}" + ("" if max(err, err_env) < 1e-10 else "  <-- MISMATCH"))
 
-    rows = [(f"env step, K = 1 (BatchMDP.step)", _env_step_rates(sc, 1, reps, args.seed), 1),
-            (f"env step, K = {K_big} (BatchMDP.step)", _env_step_rates(sc, K_big, reps, args.seed), K_big),
+    episodes = 4 * reps  # an env-step repetition is one short episode: take more of them
+    rows = [("env step, K = 1 (BatchMDP.step)", _env_step_rates(sc, 1, episodes, args.seed), 1),
+            (f"env step, K = {K_big} (BatchMDP.step)", _env_step_rates(sc, K_big, episodes, args.seed), K_big),
             ("fused batched (slot_objectives)", timed(lambda: fused(np.random.default_rng(1)), B), B)]
     if not args.no_composed:
         rows.append(("composed batched (public functions)", timed(lambda: composed(np.random.default_rng(1)), B), B))
@@ -199,7 +201,8 @@ def _add_physics(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--copies", type=int, default=256, help="copies K of the larger env-step batch (default 256)")
     p.add_argument("--batch", type=int, default=100_000, help="slots per batched call (default 100000)")
     p.add_argument("--loop", type=int, default=2_000, help="slots of the per-slot loop (default 2000)")
-    p.add_argument("--repeat", type=int, default=5, help="timed repetitions of each (default 5)")
+    p.add_argument("--repeat", type=int, default=5,
+                   help="timed repetitions of each (default 5; the env steps time 4x as many episodes)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random inputs (default 0)")
     p.add_argument("--no-composed", action="store_true", help="skip the batched composition of the public functions")
     p.set_defaults(func=_cmd_physics)

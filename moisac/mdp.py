@@ -422,6 +422,25 @@ class BatchMDP:
         np.divide(self.p_max, n2, out=self._ev_power)
         np.multiply(at[2 * mn:2 * mn + self.L] + _ONE, _PI, out=self._ev_theta)  # pi (a + 1)
 
+    def _move(self, v: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 15 for speeds and yaws (K,): the new horizontal positions (2, K), clipped to the area,
+        and whether the move left it (K,) bool. The state is not changed."""
+        heading = np.empty((2, self.K))
+        np.cos(yaw, out=heading[0])
+        np.sin(yaw, out=heading[1])
+        xy = self._qr[:2] + (v * self.t_d) * heading
+        clipped = np.minimum(np.maximum(xy, _ZERO), self._area_t)
+        return clipped, np.logical_or.reduce(clipped != xy, axis=0)
+
+    def scored_positions(self, v: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """Where `step` will score the next slot for speeds v and yaws (K,) (decoded, `decode_action`):
+        the UAV after Eq. 15's move, clipped to the area, under ``mdp.evaluate_at="after_move"``, the UAV
+        now otherwise -> (K, 3) float64. The state is not changed."""
+        q = self._qr.copy()
+        moved, _ = self._move(np.asarray(v, dtype=float), np.asarray(yaw, dtype=float))
+        q[:2] = np.where(self.after_move, moved, q[:2])
+        return np.ascontiguousarray(q.T)
+
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply one action per copy (K, action_dim); score the slot; advance time."""
         actions = np.asarray(actions, dtype=float)
@@ -441,12 +460,7 @@ class BatchMDP:
         q_eval = self._ev_q
         if self._before_move is not None:
             np.copyto(q_eval, self._qr)
-        heading = np.empty((2, K))
-        np.cos(yaw, out=heading[0])
-        np.sin(yaw, out=heading[1])
-        xy = self._qr[:2] + (v * self.t_d) * heading
-        clipped = np.minimum(np.maximum(xy, _ZERO), self._area_t)
-        violation = np.logical_or.reduce(clipped != xy, axis=0)
+        clipped, violation = self._move(v, yaw)
         self._qr[:2] = clipped
         if self._before_move is None:
             np.copyto(q_eval, self._qr)

@@ -130,17 +130,13 @@ class FlightOnlyVecEnv(VectorEnv):
 
     # -- one slot ---------------------------------------------------------------------------------
     def scored_positions(self, flight: np.ndarray) -> np.ndarray:
-        """The positions (K, 3) at which the next slot is scored for flight actions (K, 2) in [-1, 1]: Eq. 15
-        from the decoded (v, yaw), clipped to the area, as `BatchMDP.step` computes it."""
+        """The positions (K, 3) at which the next slot is scored for flight actions (K, 2) in [-1, 1]
+        (`BatchMDP.scored_positions` of the decoded speed and yaw)."""
         m = self.mdp
         a = self._zeros.copy()
         a[:, -2:] = flight
         _, _, v, yaw = decode_action(a, m.M, m.N, m.L, m.p_max, m.v_max)
-        q_old = m.q_r.copy()
-        xy = q_old[:, :2] + (v * m.t_d)[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
-        q_new = q_old.copy()
-        q_new[:, :2] = np.clip(xy, 0.0, m.area)
-        return np.where(m.after_move[:, None], q_new, q_old)
+        return m.scored_positions(v, yaw)
 
     def channels(self, flight: np.ndarray) -> tuple[physics.Channels, np.ndarray]:
         """The next slot's channels under flight actions (K, 2) with the wrapper's knowledge, and the

@@ -431,3 +431,13 @@ def test_moisac_core_imports_no_solver_and_solvers_touch_no_private_env_state():
     hits = [f"{p.relative_to(ROOT)}:{i + 1}" for p in (ROOT / "solvers").rglob("*.py")
             for i, line in enumerate(p.read_text().splitlines()) if private.search(line)]
     assert not hits, hits
+
+
+def test_bench_physics_times_the_env_step_beside_the_loop(capsys):
+    from moisac.bench import main
+
+    assert main(["physics", "--batch", "64", "--loop", "8", "--repeat", "1", "--copies", "8"]) == 0
+    out = capsys.readouterr().out
+    assert "env step, K = 1 (BatchMDP.step)" in out and "env step, K = 8 (BatchMDP.step)" in out
+    assert "per-slot loop (public functions)" in out and "fused batched (slot_objectives)" in out
+    assert "MISMATCH" not in out
