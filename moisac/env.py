@@ -1,7 +1,13 @@
 """Gymnasium environments: ``moisac/IRSISAC-v0`` (scalar reward) and ``moisac/IRSISAC-MO-v0``.
 
 Both are the batch of one of `moisac.mdp.BatchMDP`. The MO variant follows MO-Gymnasium: `step`
-returns the float32 vector reward ``[R^U, G', E']`` and `reward_space` bounds it.
+returns the float32 vector reward ``[R^U, G', E', -violation]`` (`REWARD_DIM` = 4 objectives) and
+`reward_space` bounds it. The fourth objective is the boundary crossing of the slot (0, or -1 when the
+move left the area), so the scalar reward (Eq. 24) is the vector's linear scalarisation with the weights
+`scalar_weights` = ``[zeta1 eta1, zeta2 eta2, zeta3 eta3, PV]``: MO-Gymnasium's
+``LinearReward(env, weights=scalar_weights(scenario))`` gives the scalar reward of ``moisac/IRSISAC-v0``
+(to the float32 rounding of the vector; ``info["reward_terms"]`` holds the float64 weighted terms,
+which sum to it exactly). ``info["vector_reward"]`` keeps the three physical objectives [R^U, G', E'].
 """
 
 from __future__ import annotations
@@ -14,7 +20,11 @@ import numpy as np
 from .mdp import BatchMDP
 from .scenario import Scenario
 
-__all__ = ["IRSISACEnv", "IRSISACMOEnv", "observation_space", "action_space", "reward_space"]
+__all__ = ["IRSISACEnv", "IRSISACMOEnv", "observation_space", "action_space", "reward_space", "scalar_weights",
+           "mo_reward", "REWARD_DIM", "OBJECTIVES"]
+
+OBJECTIVES = ("rate", "gain_db", "energy_norm", "neg_violation")  # the MO reward's entries, in order
+REWARD_DIM = len(OBJECTIVES)
 
 
 def observation_space(scenario: Scenario) -> gym.spaces.Box:
@@ -34,14 +44,30 @@ def action_space(scenario: Scenario) -> gym.spaces.Box:
 
 
 def reward_space(scenario: Scenario) -> gym.spaces.Box:
-    """Bounds of [R^U, G', E']: R^U in [0, inf) (the Rayleigh part of the direct link is unbounded),
-    G' between the floor and the sensing optimum with the UAV straight above the BS, E' in [0, 1]."""
+    """Bounds of [R^U, G', E', -violation]: R^U in [0, inf) (the Rayleigh part of the direct link is
+    unbounded), G' between the floor and the sensing optimum with the UAV straight above the BS, E' in
+    [0, 1], -violation in {-1, 0}."""
     d_min = scenario.uav.altitude - scenario.bs.position[2]
     g_max = scenario.channel.L0 / d_min ** scenario.channel.iota_br * scenario.L ** 2 * scenario.M * scenario.bs.p_max
     g_hi = max(10 * np.log10(g_max), scenario.reward.gain_floor_db)
-    low = np.array([0.0, scenario.reward.gain_floor_db, 0.0], dtype=np.float32)
-    high = np.array([np.inf, np.nextafter(np.float32(g_hi), np.float32(np.inf)), 1.0], dtype=np.float32)
+    low = np.array([0.0, scenario.reward.gain_floor_db, 0.0, -1.0], dtype=np.float32)
+    high = np.array([np.inf, np.nextafter(np.float32(g_hi), np.float32(np.inf)), 1.0, 0.0], dtype=np.float32)
     return gym.spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def scalar_weights(scenario: Scenario) -> np.ndarray:
+    """The weights [zeta1 eta1, zeta2 eta2, zeta3 eta3, PV] (float64) whose dot product with the MO
+    reward is the scalar reward (module docstring)."""
+    r = scenario.reward
+    return np.array([*np.multiply(r.zeta, r.eta), r.penalty], dtype=np.float64)
+
+
+def mo_reward(res) -> np.ndarray:
+    """The (K, REWARD_DIM) float32 MO reward of a `moisac.mdp.StepResult`: [R^U, G', E', -violation]."""
+    out = np.empty((res.vector_reward.shape[0], REWARD_DIM), dtype=np.float32)
+    out[:, :3] = res.vector_reward
+    out[:, 3] = np.where(res.info["violation"], -1.0, 0.0)  # 0.0, not -0.0, without a crossing
+    return out
 
 
 class IRSISACEnv(gym.Env):
@@ -85,12 +111,13 @@ class IRSISACEnv(gym.Env):
 
 
 class IRSISACMOEnv(IRSISACEnv):
-    """The same MDP with the MO-Gymnasium vector reward ``[R^U, G', E']`` (float32)."""
+    """The same MDP with the MO-Gymnasium vector reward ``[R^U, G', E', -violation]`` (float32);
+    ``LinearReward(env, weights=scalar_weights(scenario))`` is the scalar environment's reward."""
 
     def __init__(self, scenario: Scenario | None = None, render_mode: str | None = None):
         super().__init__(scenario, render_mode)
         self.reward_space = reward_space(self.scenario)
-        self.reward_dim = 3
+        self.reward_dim = REWARD_DIM
 
     def _reward(self, res):
-        return res.vector_reward[0].astype(np.float32)
+        return mo_reward(res)[0]

@@ -9,13 +9,16 @@ of them can be overridden::
     assert Scenario.from_dict(sc.to_dict()) == sc
 
 Every bad value (unknown key, wrong type, impossible value) raises one `ConfigError` naming the
-dotted field and the value.
+dotted field and the value. Beside types, values must make physical sense: finite everywhere,
+P_max in `POWER_DBM`, T in 1..`MAX_SLOTS`, positions inside the area, speeds > 0, counts >= 1
+(and below the ``MAX_*`` bounds of this module).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal, Mapping
@@ -67,7 +70,22 @@ def _check(ok: bool, name: str, value: Any, expected: str) -> None:
 
 
 def _finite(x: float) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _count(x: Any, hi: int) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool) and 1 <= x <= hi
+
+
+# Ranges with physical sense (issue 12): beyond them the model overflows or means nothing.
+POWER_DBM = (-30.0, 60.0)  # P_max: 1 uW .. 1 kW
+NOISE_DBM = (-200.0, 30.0)  # sigma^2
+MAX_SLOTS = 100_000  # T
+MAX_ANTENNAS = 1024  # M
+MAX_IRS_SIDE = 256  # Lx, Ly (L = Lx Ly <= MAX_IRS_ELEMENTS)
+MAX_IRS_ELEMENTS = 4096
+MAX_USERS = 256  # N
+MAX_EXTENT = 1e6  # x_max, y_max, altitudes, |coordinates| in m
 
 
 # ----------------------------------------------------------------------------------------------
@@ -84,14 +102,18 @@ class Geometry:
     target: Vec3 = (140.0, 230.0, 0.0)  # (choice) target position q_g; its direct BS link is blocked
 
     def validate(self, p: str) -> None:
-        _check(_finite(self.x_max) and self.x_max > 0, f"{p}.x_max", self.x_max, "a finite number > 0")
-        _check(_finite(self.y_max) and self.y_max > 0, f"{p}.y_max", self.y_max, "a finite number > 0")
+        _check(_finite(self.x_max) and 0 < self.x_max <= MAX_EXTENT, f"{p}.x_max", self.x_max,
+               f"a number in (0, {MAX_EXTENT:g}] (m)")
+        _check(_finite(self.y_max) and 0 < self.y_max <= MAX_EXTENT, f"{p}.y_max", self.y_max,
+               f"a number in (0, {MAX_EXTENT:g}] (m)")
         _check(self.inside(self.target), f"{p}.target", self.target,
                f"a point inside [0, {self.x_max}] x [0, {self.y_max}] with z >= 0")
 
     def inside(self, q: tuple[float, ...]) -> bool:
+        if len(q) != 3 or not all(_finite(c) for c in q):
+            return False
         x, y, z = q
-        return 0 <= x <= self.x_max and 0 <= y <= self.y_max and z >= 0
+        return 0 <= x <= self.x_max and 0 <= y <= self.y_max and 0 <= z <= MAX_EXTENT
 
 
 @dataclass(frozen=True)
@@ -112,7 +134,9 @@ class Channel:
             _check(_finite(v) and v >= 0, f"{p}.{name}", v, "a finite number >= 0")
         _check(_finite(self.rician_factor) and self.rician_factor >= 0, f"{p}.rician_factor",
                self.rician_factor, "a finite number >= 0 (linear)")
-        _check(_finite(self.noise_dbm), f"{p}.noise_dbm", self.noise_dbm, "a finite number (dBm)")
+        lo, hi = NOISE_DBM
+        _check(_finite(self.noise_dbm) and lo <= self.noise_dbm <= hi, f"{p}.noise_dbm", self.noise_dbm,
+               f"a number in [{lo:g}, {hi:g}] (dBm)")
 
     @property
     def noise_power(self) -> float:
@@ -129,10 +153,14 @@ class BS:
     position: Vec3 = (100.0, 150.0, 10.0)  # (choice) q_b
 
     def validate(self, p: str) -> None:
-        _check(self.antennas >= 1, f"{p}.antennas", self.antennas, "an integer >= 1")
-        _check(_finite(self.power_dbm), f"{p}.power_dbm", self.power_dbm, "a finite number (dBm)")
-        _check(all(_finite(c) for c in self.position) and self.position[2] >= 0, f"{p}.position",
-               self.position, "three finite coordinates with z >= 0")
+        _check(_count(self.antennas, MAX_ANTENNAS), f"{p}.antennas", self.antennas,
+               f"an integer in 1..{MAX_ANTENNAS}")
+        lo, hi = POWER_DBM
+        _check(_finite(self.power_dbm) and lo <= self.power_dbm <= hi, f"{p}.power_dbm", self.power_dbm,
+               f"a number in [{lo:g}, {hi:g}] (dBm)")
+        _check(len(self.position) == 3 and all(_finite(c) and abs(c) <= MAX_EXTENT for c in self.position)
+               and self.position[2] >= 0, f"{p}.position", self.position,
+               f"three coordinates within +-{MAX_EXTENT:g} m with z >= 0")
 
     @property
     def p_max(self) -> float:
@@ -148,8 +176,10 @@ class IRS:
     ly: int = 4
 
     def validate(self, p: str) -> None:
-        _check(self.lx >= 1, f"{p}.lx", self.lx, "an integer >= 1")
-        _check(self.ly >= 1, f"{p}.ly", self.ly, "an integer >= 1")
+        _check(_count(self.lx, MAX_IRS_SIDE), f"{p}.lx", self.lx, f"an integer in 1..{MAX_IRS_SIDE}")
+        _check(_count(self.ly, MAX_IRS_SIDE), f"{p}.ly", self.ly, f"an integer in 1..{MAX_IRS_SIDE}")
+        _check(self.lx * self.ly <= MAX_IRS_ELEMENTS, f"{p}.ly", self.ly,
+               f"at most {MAX_IRS_ELEMENTS} elements in all (lx = {self.lx})")
 
     @property
     def elements(self) -> int:
@@ -173,9 +203,10 @@ class UAV:
     disc_area: float = 0.503  # rotor disc area A, m^2 (Table I's G)
 
     def validate(self, p: str) -> None:
-        _check(all(_finite(c) for c in self.start), f"{p}.start", self.start, "two finite coordinates")
-        _check(_finite(self.altitude) and self.altitude > 0, f"{p}.altitude", self.altitude,
-               "a finite number > 0")
+        _check(len(self.start) == 2 and all(_finite(c) for c in self.start), f"{p}.start", self.start,
+               "two finite coordinates")
+        _check(_finite(self.altitude) and 0 < self.altitude <= MAX_EXTENT, f"{p}.altitude", self.altitude,
+               f"a number in (0, {MAX_EXTENT:g}] (m)")
         _check(_finite(self.v_max) and self.v_max > 0, f"{p}.v_max", self.v_max, "a finite number > 0")
         for name in ("p_a", "p_b", "v_tip", "v_a", "d_0", "rho", "solidity", "disc_area"):
             v = getattr(self, name)
@@ -194,7 +225,10 @@ class Users:
     walk_speed: float = 1.0  # m/s, for random_walk (choice)
 
     def validate(self, p: str) -> None:
-        _check(len(self.positions) >= 1, f"{p}.positions", self.positions, "at least one user")
+        _check(1 <= len(self.positions) <= MAX_USERS, f"{p}.positions", self.positions,
+               f"1..{MAX_USERS} users")
+        for i, q in enumerate(self.positions):
+            _check(len(q) == 3 and all(_finite(c) for c in q), f"{p}.positions[{i}]", q, "three finite coordinates")
         _check(_finite(self.walk_speed) and self.walk_speed >= 0, f"{p}.walk_speed", self.walk_speed,
                "a finite number >= 0")
 
@@ -229,7 +263,7 @@ class Horizon:
     slot_duration: float = 1.0  # t_d, s
 
     def validate(self, p: str) -> None:
-        _check(self.slots >= 1, f"{p}.slots", self.slots, "an integer >= 1")
+        _check(_count(self.slots, MAX_SLOTS), f"{p}.slots", self.slots, f"an integer in 1..{MAX_SLOTS}")
         _check(_finite(self.slot_duration) and self.slot_duration > 0, f"{p}.slot_duration",
                self.slot_duration, "a finite number > 0")
 

@@ -21,7 +21,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import action_space, observation_space, reward_space
+from .env import REWARD_DIM, action_space, mo_reward, observation_space, reward_space
 from .mdp import BatchMDP
 from .scenario import Scenario
 
@@ -42,7 +42,8 @@ def copy_seeds(seed: int | Sequence[int | None] | None, num_envs: int) -> list[i
 
 
 class BatchedIRSISACEnv(VectorEnv):
-    """K copies of ``moisac/IRSISAC-v0`` (or of the MO variant with ``vector_reward=True``).
+    """K copies of ``moisac/IRSISAC-v0`` (or of the MO variant with ``vector_reward=True``: (K, 4)
+    float32 rewards, `moisac.env.mo_reward`).
 
     ``scenarios`` is one scenario (copied ``num_envs`` times) or a sequence of scenarios of one
     shape. ``infos`` holds arrays of shape (K, ...) with the keys of the single environment's info.
@@ -69,6 +70,7 @@ class BatchedIRSISACEnv(VectorEnv):
         if vector_reward:
             self.single_reward_space = reward_space(scs[0])
             self.reward_space = batch_space(self.single_reward_space, self.num_envs)
+            self.reward_dim = REWARD_DIM
         self._needs_reset = True
         self._rngs: list[np.random.Generator] | None = None
 
@@ -115,16 +117,17 @@ class BatchedIRSISACEnv(VectorEnv):
         K = self.num_envs
         if self._needs_reset:  # NEXT_STEP autoreset: this step only resets, its actions are ignored
             obs, info = self.reset()
-            rew = np.zeros((K, 3), np.float32) if self.vector_reward else np.zeros(K)
+            rew = np.zeros((K, REWARD_DIM), np.float32) if self.vector_reward else np.zeros(K)
             return obs, rew, np.zeros(K, bool), np.zeros(K, bool), info
         res = self._mdp.step(np.asarray(actions, dtype=float))
         self._needs_reset = bool(res.terminated.all())
-        rew = res.vector_reward.astype(np.float32) if self.vector_reward else res.reward
+        rew = mo_reward(res) if self.vector_reward else res.reward
         return res.obs, rew, res.terminated.copy(), np.zeros(K, bool), res.info
 
 
 class BatchedIRSISACMOEnv(BatchedIRSISACEnv):
-    """The batched MO variant: rewards are (K, 3) float32 ``[R^U, G', E']``."""
+    """The batched MO variant: rewards are (K, 4) float32 ``[R^U, G', E', -violation]``; row k dotted
+    with ``moisac.env.scalar_weights(scenarios[k])`` is copy k's scalar reward."""
 
     def __init__(self, scenarios: Scenario | Sequence[Scenario] | None = None, num_envs: int | None = None,
                  **kw: Any):

@@ -30,7 +30,7 @@ def test_make_passes_scenario_and_make_vec_uses_the_batched_env():
     assert isinstance(venv, BatchedIRSISACMOEnv) and venv.num_envs == 3
     venv.reset(seed=0)
     _, r, *_ = venv.step(venv.action_space.sample())
-    assert r.shape == (3, 3) and r.dtype == np.float32
+    assert r.shape == (3, 4) and r.dtype == np.float32
 
 
 def test_decoded_w_meets_power_budget_and_ranges():
@@ -175,7 +175,7 @@ def test_mo_reward_is_float32_vector_inside_reward_space():
     a = rs.uniform(-1, 1, sc.action_dim).astype(np.float32)
     for _ in range(sc.horizon.slots):
         r_vec = env.step(a)[1]
-        assert r_vec.dtype == np.float32 and r_vec.shape == (3,)
+        assert r_vec.dtype == np.float32 and r_vec.shape == (4,)
         assert env.reward_space.contains(r_vec)
     # The bound on G' is attained with the UAV straight above the BS and the closed-form optimum.
     q = np.array([*sc.bs.position[:2], sc.uav.altitude])
@@ -184,5 +184,5 @@ def test_mo_reward_is_float32_vector_inside_reward_space():
     W = np.zeros((sc.M, sc.N), complex)
     W[:, 0] = ch.alpha_b / np.linalg.norm(ch.alpha_b)
     g_db = 10 * np.log10(physics.beampattern_gain(ch.b, th, ch.H_br, W))
-    assert env.reward_space.contains(np.array([1.0, g_db, 0.5], np.float32))
+    assert env.reward_space.contains(np.array([1.0, g_db, 0.5, 0.0], np.float32))
     assert g_db > env.reward_space.high[1] - 1e-3

@@ -6,6 +6,14 @@
     checkpoint.pt   the `RunState`: networks, optimiser states, replay buffer, every random state and the
                     rows so far, under the job's key; written atomically
 
+One consistent state (issue 12). Every file is written atomically (`moisac.atomic.atomic_write`); a save
+writes episodes.csv, then eval.csv, then checkpoint.pt, the commit point: a kill before it leaves the
+previous checkpoint, which the next run resumes from. The CSVs are always rewritten from the run state
+when a run starts (from the checkpoint's rows on a resume, header-only on a fresh start), so whatever a
+kill left, the directory after any later run is what an uninterrupted run leaves. The rows to read back
+(the eval curve of a study) are the checkpoint's, which `train` returns; after `train` returns, eval.csv
+and episodes.csv hold exactly them. The kill points of a save are listed at `moisac.atomic.fault_point`.
+
 checkpoint.pt is a dict of tensors, lists and strings (``torch.load(weights_only=True)``):
 "key", "episode" (finished), "steps" (slots so far), "episodes" and "eval" (the CSV rows),
 "sample_gens" and "warm_gens" (torch generator states), "env_rngs" (each copy's numpy bit-generator
@@ -23,7 +31,7 @@ from typing import Any
 
 import torch
 
-from moisac.atomic import atomic_write
+from moisac.atomic import StorageError, atomic_write, clean_orphans, fault_point
 from solvers.conventions import EPISODE_FIELDS, EVAL_FIELDS
 
 from .agent import Agent, RandomAgent, make_agent
@@ -67,11 +75,19 @@ class RunDir:
 
     def __init__(self, out: str | Path, spec: TrainSpec):
         self.out, self.spec = Path(out), spec
-        self.out.mkdir(parents=True, exist_ok=True)
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise StorageError(self.out, e, "create the run directory") from None
         self.spec_path, self.ckpt_path = self.out / "spec.json", self.out / "checkpoint.pt"
+        self.episodes_path, self.eval_path = self.out / "episodes.csv", self.out / "eval.csv"
 
     def has_tables(self) -> bool:
-        return (self.out / "episodes.csv").exists()
+        return self.episodes_path.exists()
+
+    def clean(self) -> list[Path]:
+        """Remove the temporary files killed writes left here (`moisac.atomic.clean_orphans`)."""
+        return clean_orphans(self.out)
 
     def write_spec(self) -> None:
         atomic_write(self.spec_path, lambda f: f.write(json.dumps(self.spec.to_dict(), indent=1).encode()))
@@ -102,8 +118,18 @@ class RunDir:
                                   f"({type(e).__name__}: {e})") from None
         return True
 
+    def write_tables(self, run: RunState, points: bool = False) -> None:
+        """episodes.csv and eval.csv from the rows of `run` (with the save's kill points if `points`)."""
+        for name, path, fields, rows in (("episodes", self.episodes_path, EPISODE_FIELDS, run.episodes),
+                                         ("eval", self.eval_path, EVAL_FIELDS, run.eval)):
+            if points:
+                fault_point(f"train.before_csv.{name}")
+            write_csv(path, fields, rows)
+            if points:
+                fault_point(f"train.after_csv.{name}")
+
     def save(self, run: RunState) -> None:
-        """checkpoint.pt of `run`, then episodes.csv and eval.csv."""
+        """episodes.csv and eval.csv of `run`, then checkpoint.pt (the commit point; module docstring)."""
         ck = {"key": self.spec.key(), "episode": run.episode, "steps": run.steps, "episodes": run.episodes,
               "eval": run.eval, "sample_gens": [g.get_state() for g in run.sample_gens],
               "warm_gens": [g.get_state() for g in run.warmup.gens],
@@ -111,9 +137,10 @@ class RunDir:
         if run.agent.learns:
             ck["agent"] = run.agent.state_dict()
             ck["buffer"] = run.buffer.state_dict()
+        self.write_tables(run, points=True)
+        fault_point("train.before_checkpoint")
         atomic_write(self.ckpt_path, lambda f: torch.save(ck, f))
-        write_csv(self.out / "episodes.csv", EPISODE_FIELDS, run.episodes)
-        write_csv(self.out / "eval.csv", EVAL_FIELDS, run.eval)
+        fault_point("train.after_checkpoint")
 
 
 def load_agent(out: str | Path, device: str | None = None) -> tuple[TrainSpec, Agent]:

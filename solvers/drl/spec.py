@@ -6,18 +6,59 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import numbers
+import re
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from moisac.scenario import Scenario
+from moisac.scenario import ConfigError, Scenario
 from moisac.vec import BatchedIRSISACEnv
 
 from .common import HParams
 from .presets import preset
 
-__all__ = ["TrainSpec", "make_spec", "make_env", "CONDITIONING"]
+__all__ = ["TrainSpec", "make_spec", "make_env", "CONDITIONING", "check_device", "MAX_SEED"]
 
 CONDITIONING = ("none", "zeta")
+ACTION_MODES = ("full", "flight")
+KNOWLEDGE = ("los", "full")
+DTYPES = ("float32", "float64")
+MAX_SEED = 2 ** 32 - 1  # seeds are non-negative and fit numpy's, torch's and the evaluation-seed arithmetic
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _int(name: str, v: Any, lo: int, hi: int | None = None) -> int:
+    """`v` as an int in [lo, hi] (an integral float is taken), else ConfigError naming `name`."""
+    ok = not isinstance(v, bool) and (_is_int(v) or (isinstance(v, float) and v.is_integer()))
+    expected = f"an integer >= {lo}" if hi is None else f"an integer in {lo}..{hi}"
+    if not ok or not (lo <= v and (hi is None or v <= hi)):
+        raise ConfigError(name, v, expected)
+    return int(v)
+
+
+def check_device(device: Any, name: str = "device") -> str:
+    """`device` if torch can use it on this machine: "cpu", "cuda", "cuda:N" (N < the number of CUDA
+    devices) or "mps"; else ConfigError naming `name` (the CLI passes "--device")."""
+    if not isinstance(device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?|mps", device):
+        raise ConfigError(name, device, "a torch device: cpu, cuda, cuda:N or mps")
+    if device.startswith("cuda"):
+        import torch
+
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise ConfigError(name, device, "a device this machine has (torch sees no CUDA device)")
+        if ":" in device and int(device.split(":")[1]) >= n:
+            raise ConfigError(name, device, f"a device this machine has (torch sees {n} CUDA device(s): "
+                                            f"cuda:0..cuda:{n - 1})")
+    elif device == "mps":
+        import torch
+
+        if not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+            raise ConfigError(name, device, "a device this machine has (torch sees no MPS device)")
+    return device
 
 
 @dataclass(frozen=True)
@@ -46,11 +87,33 @@ class TrainSpec:
     conditioning: str = "none"
 
     def __post_init__(self):
+        """Every field checked at the boundary: one ConfigError (a ValueError) naming the field."""
+        _int("episodes", self.episodes, 1)
+        if not isinstance(self.seeds, tuple) or not self.seeds:
+            raise ConfigError("seeds", self.seeds, "at least one seed (one agent)")
+        for k, s in enumerate(self.seeds):
+            if not _is_int(s) or not 0 <= s <= MAX_SEED:
+                raise ConfigError(f"seeds[{k}]", s, f"an integer in 0..{MAX_SEED}")
+        if len(self.scenarios) != len(self.seeds) or not all(isinstance(sc, Scenario) for sc in self.scenarios):
+            raise ConfigError("scenarios", f"{len(self.scenarios)} for {len(self.seeds)} seeds",
+                              "one Scenario per seed")
+        _int("eval_every", self.eval_every, 0)
+        _int("eval_episodes", self.eval_episodes, 1)
+        _int("checkpoint_every", self.checkpoint_every, 1)
+        for name, v, choices in (("dtype", self.dtype, DTYPES), ("action_mode", self.action_mode, ACTION_MODES),
+                                 ("knowledge", self.knowledge, KNOWLEDGE)):
+            if v not in choices:
+                raise ConfigError(name, v, f"one of {list(choices)}")
         if self.conditioning not in CONDITIONING:
-            raise ValueError(f"conditioning must be one of {CONDITIONING}, got {self.conditioning!r}")
+            raise ConfigError("conditioning", self.conditioning, f"one of {list(CONDITIONING)}")
         if self.conditioning != "none" and self.action_mode != "full":
-            raise ValueError(f"conditioning={self.conditioning!r} needs action_mode='full' (the flight-only "
-                             "hybrid's per-slot solver uses the scenario's fixed zeta)")
+            raise ConfigError("conditioning", self.conditioning,
+                              "'none' when action_mode is 'flight' (the flight-only hybrid's per-slot solver uses "
+                              "the scenario's fixed zeta)")
+        for name, v in (("lrs", self.lrs), ("schedules", self.schedules)):
+            if v is not None and len(v) != len(self.seeds):
+                raise ConfigError(name, list(v), f"one entry per seed ({len(self.seeds)})")
+        check_device(self.device)
 
     @property
     def K(self) -> int:
@@ -89,6 +152,8 @@ def make_spec(method: str, episodes: int, seeds: Sequence[int], scenario: Scenar
               scenario_overrides: dict | None = None, hp_overrides: dict | None = None,
               scenarios: Sequence[Scenario] | None = None, **kw) -> TrainSpec:
     """A spec from a preset name plus overrides: K = len(seeds) agents (or one per scenario given)."""
+    episodes = _int("episodes", episodes, 1)
+    seeds = [_int(f"seeds[{k}]", s, 0, MAX_SEED) for k, s in enumerate(seeds)]
     p = preset(method)
     hp = HParams().with_overrides({**p["hp"], **(hp_overrides or {})})
     kw = {**p["spec"], **kw}
@@ -99,7 +164,7 @@ def make_spec(method: str, episodes: int, seeds: Sequence[int], scenario: Scenar
         scenarios = [s.with_overrides({**p["scenario"], **(scenario_overrides or {})}) for s in scenarios]
     if len(scenarios) != len(seeds):
         raise ValueError(f"{len(scenarios)} scenarios for {len(seeds)} seeds")
-    return TrainSpec(method, hp, tuple(scenarios), tuple(int(s) for s in seeds), int(episodes), **kw)
+    return TrainSpec(method, hp, tuple(scenarios), tuple(seeds), episodes, **kw)
 
 
 def make_env(spec: TrainSpec, scenarios: Sequence[Scenario] | None = None, mode: str = "fixed"):

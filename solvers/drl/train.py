@@ -8,7 +8,10 @@ the caller's ``on_episode``. Until ``hp.learning_starts`` slots have passed (for
 always) the actions come from `RandomAgent`.
 
 A run resumes from its checkpoint when the spec matches, so a killed job loses at most
-``checkpoint_every`` episodes and ends with exactly the numbers of an uninterrupted one.
+``checkpoint_every`` episodes and ends with exactly the numbers and files of an uninterrupted one
+(a save writes the CSVs first and the checkpoint last; a start rewrites the CSVs from the checkpoint:
+`solvers.drl.checkpoint`). The rows `train` returns are the checkpoint's, equal to eval.csv and
+episodes.csv once it returns: read the eval curve from them.
 
 The pieces: `solvers.drl.spec` (the job and its environment), `solvers.drl.agent` (what an agent
 offers the loop), `solvers.drl.evaluation`, `solvers.drl.checkpoint` (the run directory's files).
@@ -55,10 +58,12 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
 
     ``on_episode(done)`` is called after each finished episode (and its checkpoint, if one is due)."""
     run_dir = RunDir(out, spec)
+    run_dir.clean()  # the temporary files of killed writes
     run = _start(spec)
     if resume:
         run_dir.restore(run)
     run_dir.write_spec()
+    run_dir.write_tables(run)  # the CSVs are the checkpoint's rows, whatever a kill left (solvers.drl.checkpoint)
     callbacks = [_evaluation(spec), _checkpoints(spec, run_dir)]
     if on_episode is not None:
         callbacks.append(lambda state: on_episode(state.episode))
@@ -79,8 +84,6 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
             bar.update(1)
             for callback in callbacks:
                 callback(run)
-    if not run_dir.has_tables():  # a finished run resumed from a directory that lost its CSVs
-        run_dir.save(run)
     return {"episodes": run.episodes, "eval": run.eval, "out": str(run_dir.out)}
 
 
