@@ -13,7 +13,8 @@ through it.
 * Any `OSError` of the write (missing, read-only or full storage, the file-size limit) is raised as one
   `StorageError` naming the target path and the cause (``strerror``), also when it happened inside a
   writer such as ``torch.save``, whose own message buries it.
-* `fault_point` is the hook of the fault-injection suite (tests/test_reliability_train.py).
+* `fault_point` is the hook of the fault-injection suite (tests/test_reliability_train.py,
+  tests/test_reliability_runner.py).
 """
 
 from __future__ import annotations
@@ -79,10 +80,15 @@ def fault_point(name: str) -> None:
     ``train.after_csv.eval``
     ``train.before_checkpoint``             and around checkpoint.pt (the commit point, written last)
     ``train.after_checkpoint``
+    ``runner.before_result``                a run's write in the study cache (`moisac.runner.cache.
+    ``runner.after_result``                 Cache.write_run`): config.json written; around result.json,
+    ``runner.before_done``                  then around the ``done`` marker (the commit point)
+    ``runner.after_done``
     ======================================  ==========================================================
 
-    The ``atomic.*`` points pass at every atomic write of the process (count them with ``:N``). Counts are
-    per process: in a pool each worker counts its own passes. A new point is one call,
+    The ``atomic.*`` points pass at every atomic write of the process (count them with ``:N``), the
+    ``runner.*`` points at every run the runner writes. Counts are per process: in a pool each worker
+    counts its own passes. A new point is one call,
     ``fault_point("runner.before_result")`` say; list it here and add it to the suite's table.
     """
     want = os.environ.get(KILL_ENV)

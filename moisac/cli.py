@@ -44,6 +44,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     from .vec import BatchedIRSISACEnv
 
+    if args.episodes < 1:
+        raise ConfigError("--episodes", args.episodes, "an integer >= 1")
+    if args.seed < 0:
+        raise ConfigError("--seed", args.seed, "an integer >= 0")
     sc = _scenario(args)
     seeds = list(range(args.seed, args.seed + args.episodes))
     policies = {m: api.policy(m, [sc] * len(seeds), seed=args.seed) for m in ("random", "sensing-optimal")}
@@ -84,16 +88,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     m = api.method(args.algo)
     if not m.trains:
         return _run_baseline(args)
+    _check_counts(args)
     if args.episodes < 1:
         raise ConfigError("--episodes", args.episodes, "an integer >= 1")
-    if args.seeds < 1:
-        raise ConfigError("--seeds", args.seeds, "an integer >= 1")
-    device = args.device
-    if device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise ConfigError("--device", device, "a device this machine has (torch sees no CUDA device)")
+    device = api.check_device(args.device, "--device")
     sc = Scenario().with_overrides({**m.scenario, **parse_overrides(args.set or [])})
     seeds = tuple(range(args.seed, args.seed + args.seeds))
     job = api.Job(args.algo, (sc,) * len(seeds), seeds, episodes=args.episodes, hp=parse_overrides(args.hp or []),
@@ -146,6 +144,14 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_counts(args: argparse.Namespace) -> None:
+    """The flags of `moisac train` every method shares, checked before anything is written."""
+    for flag, v, low in (("--seeds", args.seeds, 1), ("--seed", args.seed, 0), ("--eval-episodes", args.eval_episodes, 1),
+                         ("--eval-every", args.eval_every, 0), ("--checkpoint-every", args.checkpoint_every, 1)):
+        if v < low:
+            raise ConfigError(flag, v, f"an integer >= {low}")
+
+
 def _run_baseline(args: argparse.Namespace) -> int:
     """Methods that do not learn (the per-slot convex baselines, the sensing optimum): evaluation episodes."""
     import json
@@ -156,6 +162,8 @@ def _run_baseline(args: argparse.Namespace) -> int:
     from .atomic import atomic_write
 
     m = api.method(args.algo)
+    _check_counts(args)
+    api.check_device(args.device, "--device")
     sc = Scenario().with_overrides({**m.scenario, **parse_overrides(args.set or [])})
     if args.hp:
         raise ConfigError("--hp", args.hp, f"no hyperparameters: {args.algo} does not learn")
@@ -286,12 +294,37 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_FLAGS = {"eval_episodes": "--eval-episodes", "eval_every": "--eval-every", "checkpoint_every": "--checkpoint-every",
+          "episodes": "--episodes", "seeds": "--seed", "device": "--device", "dtype": "--dtype"}
+
+
+def _flag_message(e: ConfigError) -> str:
+    """The error with a spec or job field name replaced by the flag that sets it (eval_episodes ->
+    --eval-episodes); a scenario field (bs.power_dbm) or a flag name is kept."""
+    if e.source is None and e.field in _FLAGS:
+        return str(ConfigError(_FLAGS[e.field], e.value, e.expected))
+    return str(e)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit status. Bad input (ConfigError) and storage that cannot be written
+    (moisac.atomic.StorageError, or any OSError naming a file: read-only, missing or full) print one line
+    ``moisac: error: ...`` and return 2, without a traceback."""
+    from .atomic import StorageError
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ConfigError as e:
+        print(f"moisac: error: {_flag_message(e)}", file=sys.stderr)
+        return 2
+    except StorageError as e:
         print(f"moisac: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        if e.filename is None:
+            raise
+        print(f"moisac: error: {e.filename}: {e.strerror or type(e).__name__}", file=sys.stderr)
         return 2
 
 

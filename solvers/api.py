@@ -66,7 +66,7 @@ __all__ = ["REGISTRY", "Method", "Options", "PerAgent", "HP", "REFERENCE_OPTIONS
            "describe_methods", "hp_docs", "hp_help", "load_run", "diagnose", "format_diagnosis", "benchmark",
            "eval_seed", "EVAL_SEED_BASE", "METRICS", "EVAL_FIELDS", "EPISODE_FIELDS", "OBJECTIVES", "CORE_CODE",
            "METHODS", "REFERENCE", "weights", "hypervolume", "expected_utility", "non_dominated", "best_for_weight",
-           "CheckpointError", "TrainingDiverged"]
+           "CheckpointError", "TrainingDiverged", "check_device"]
 
 
 def _load(ref: str | Callable) -> Any:
@@ -226,9 +226,33 @@ class Job:
     dtype: str = "float32"  # DRL: torch dtype
     resume: bool = True  # DRL: resume from a checkpoint in `out` (False: start afresh)
 
+    def __post_init__(self) -> None:
+        """Counts and seeds checked at the boundary (ConfigError naming the field), before a solver
+        writes anything: seeds >= 0, eval_episodes >= 1, episodes >= 1 for a method that trains (0, the
+        default, for one that does not), eval_every >= 0, checkpoint_every >= 1."""
+        def count(name: str, v: Any, low: int) -> None:
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ConfigError(name, v, f"an integer >= {low}")
+
+        for k, s in enumerate(self.seeds):
+            count(f"seeds[{k}]" if len(self.seeds) > 1 else "seeds", s, 0)
+        count("eval_episodes", self.eval_episodes, 1)
+        count("eval_every", self.eval_every, 0)
+        count("checkpoint_every", self.checkpoint_every, 1)
+        trains = self.method in REGISTRY and REGISTRY[self.method].trains
+        count("episodes", self.episodes, 1 if trains else 0)
+
     @property
     def K(self) -> int:
         return len(self.seeds)
+
+
+def check_device(device: Any, name: str = "device") -> str:
+    """`device` if torch can use it on this machine (cpu, cuda, cuda:N, mps); else ConfigError naming
+    `name` (the CLI passes "--device"). See `solvers.drl.spec.check_device`."""
+    from .drl.spec import check_device as check
+
+    return check(device, name)
 
 
 Rows = list[dict[str, Any]]
@@ -480,7 +504,7 @@ def _solve_drl(job: Job, out: Path, progress: bool) -> Result:
         return _solve_conditioned(job, out, progress)
     from .drl.train import load_agent, make_spec, rollout, train
 
-    spec = make_spec(job.method, max(job.episodes, 1), list(job.seeds), scenarios=list(job.scenarios),
+    spec = make_spec(job.method, job.episodes, list(job.seeds), scenarios=list(job.scenarios),
                      hp_overrides=job.hp, eval_every=job.eval_every, eval_episodes=job.eval_episodes,
                      lrs=job.lrs, schedules=job.schedules, device=job.device, checkpoint_every=job.checkpoint_every,
                      dtype=job.dtype)
@@ -497,7 +521,7 @@ def _solve_conditioned(job: Job, out: Path, progress: bool) -> Result:
     from .drl.train import evaluate_weights, load_agent, make_spec, train
 
     us, of = units(job)
-    spec = make_spec(job.method, max(job.episodes, 1), [s for _, s in us], scenarios=[u for u, _ in us],
+    spec = make_spec(job.method, job.episodes, [s for _, s in us], scenarios=[u for u, _ in us],
                      hp_overrides=job.hp, eval_every=job.eval_every, eval_episodes=job.eval_episodes,
                      lrs=None, schedules=None, device=job.device, checkpoint_every=job.checkpoint_every,
                      dtype=job.dtype)

@@ -100,6 +100,10 @@ def _spec(args):
 def _check_exec(args) -> None:
     if args.workers < 1:
         raise ConfigError("--workers", args.workers, "an integer >= 1")
+    if args.device != "cpu":
+        from solvers import api
+
+        api.check_device(args.device, "--device")
     if args.backend == "ray":
         try:
             import ray  # noqa: F401
@@ -148,8 +152,10 @@ def _run_one(spec, cache, args) -> int:
     t0 = time.time()
     s = run_study(spec, cache, workers=args.workers, backend=args.backend, address=args.address,
                   device=args.device, progress=not args.quiet)
+    other = f", {s.elsewhere} computed by another runner" if s.elsewhere else ""
     print(f"{spec.name} [{spec.profile}]: {s.total} runs: {s.cached} cached, {s.recovered} recovered, "
-          f"{s.computed} computed in {s.jobs} job(s), {len(s.failed)} job(s) failed ({time.time() - t0:.0f} s)")
+          f"{s.computed} computed in {s.jobs} job(s){other}, {len(s.failed)} job(s) failed "
+          f"({time.time() - t0:.0f} s)")
     for key, err in s.failed:
         print(f"  job {key} failed: {err}", file=sys.stderr)
     return 1 if s.failed else 0
@@ -164,9 +170,16 @@ def _cmd_status(args) -> int:
     print(f"{spec.name} [{spec.profile}]: {len(p.done)}/{len(p.unique)} distinct runs done; cache {p.cache.root}")
     for m in spec.methods:
         print(f"  {m:<16} {done[m]:>4}/{total[m]:<4}")
+    for path in p.cache.broken.values():
+        print(f"moisac: warning: {path}: a done run whose result does not parse (`moisac study run` computes it "
+              "again)", file=sys.stderr)
     started = p.cache.started_jobs()
     if started:
-        print(f"  {len(started)} job(s) started and not finished (they resume from their checkpoints)")
+        ck = sum((d / "checkpoint.pt").is_file() for d in started)
+        how = ("they resume from their checkpoints" if ck == len(started) else
+               "none has a checkpoint: they start over" if ck == 0 else
+               f"{ck} resume from their checkpoints, the others start over")
+        print(f"  {len(started)} job(s) started and not finished ({how})")
     return 0
 
 
@@ -199,8 +212,19 @@ def _cmd_table(args) -> int:
 
     from .results import load, summarize
 
+    from .study import plan_study
+
     spec = _spec(args)
+    p = plan_study(spec, args.cache)
+    for path in p.cache.broken.values():
+        print(f"moisac: warning: {path}: a done run whose result does not parse; left out", file=sys.stderr)
     df = load(spec, cache=args.cache, stale=args.stale)
+    n, have = len(p.unique), len(set(df["key"])) if len(df) else 0
+    if have < n:
+        print(f"moisac: {n - have} of {n} runs missing: run `moisac study run {args.file} --profile {spec.profile}"
+              f"{f' --cache {args.cache}' if args.cache else ''}`", file=sys.stderr)
+    if not have:
+        return 1  # nothing to tabulate (as `study plot`): no empty table, no header-only CSV
     table = df if args.runs else summarize(df, metrics=spec.metrics)
     with pd.option_context("display.width", 200, "display.max_columns", 50, "display.max_rows", 500):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
@@ -212,8 +236,9 @@ def _cmd_table(args) -> int:
             print(pareto_table(spec, cache=args.cache, stale=args.stale).to_string(
                 index=False, float_format=lambda v: f"{v:.4g}"))
     if args.csv:
-        Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
-        table.to_csv(args.csv, index=False)
+        from moisac.atomic import atomic_write_text
+
+        atomic_write_text(args.csv, table.to_csv(index=False))
         print(args.csv)
     return 0
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterable, Iterator
 
 from solvers import api
 
@@ -39,14 +39,15 @@ def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------------------------
-# Backends: map(payloads) yields (index, result or None, error or None) as jobs finish
+# Backends: map(payloads) yields (index, result or None, error or None) as jobs finish; payloads is an
+# iterable (indices count its items in order), asked for lazily by the local backends
 # ----------------------------------------------------------------------------------------------
 
 
 class InlineExecutor:
     """One job after another in this process (--workers 1): no start-up cost, easy to debug."""
 
-    def map(self, payloads: list[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
+    def map(self, payloads: Iterable[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
         for i, p in enumerate(payloads):
             try:
                 yield i, execute_job(p), None
@@ -86,18 +87,36 @@ class PoolExecutor:
         from concurrent.futures import ProcessPoolExecutor
 
         # one BLAS/OpenMP thread per worker: set before the workers start, restored at close()
+        self.workers = workers
         self._env = {k: os.environ.get(k) for k in _THREAD_VARS}
         os.environ.update({k: "1" for k in _THREAD_VARS})
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                         initializer=_init_worker, initargs=(1, os.getpid()))
 
-    def map(self, payloads: list[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
-        from concurrent.futures import as_completed
+    def map(self, payloads: Iterable[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
+        """At most `workers` jobs in flight: the next payload is asked for when one finishes (the study
+        runner takes a job's lock when its payload is asked for)."""
+        from concurrent.futures import FIRST_COMPLETED, wait
 
-        futs = {self.pool.submit(execute_job, {**p, "threads": 1, "progress": False}): i for i, p in enumerate(payloads)}
-        for f in as_completed(futs):
-            e = f.exception()
-            yield futs[f], (None if e else f.result()), e
+        it = enumerate(payloads)
+        futs: dict = {}
+
+        def fill() -> None:
+            while len(futs) < self.workers:
+                nxt = next(it, None)
+                if nxt is None:
+                    return
+                i, p = nxt
+                futs[self.pool.submit(execute_job, {**p, "threads": 1, "progress": False})] = i
+
+        fill()
+        while futs:
+            done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
+            for f in done:
+                i = futs.pop(f)
+                e = f.exception()
+                yield i, (None if e else f.result()), e
+            fill()
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
@@ -130,7 +149,7 @@ class RayExecutor:
         self.remote = ray.remote(num_cpus=1, max_retries=0)(execute_job)
 
     def map(self, payloads: list[dict]) -> Iterator[tuple[int, dict | None, BaseException | None]]:
-        refs = {self.remote.remote({**p, "threads": 1, "progress": False}): i for i, p in enumerate(payloads)}
+        refs = {self.remote.remote({**p, "threads": 1, "progress": False}): i for i, p in enumerate(list(payloads))}
         while refs:
             done, _ = self.ray.wait(list(refs), num_returns=1)
             for r in done:

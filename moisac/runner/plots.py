@@ -368,12 +368,15 @@ def plot_study(spec: Spec, cache: str | Path | None = None, out_dir: str | Path 
     if spec.plot.get("title"):
         fig.suptitle(spec.plot["title"], fontsize=8, y=1.08)
     fig.tight_layout()
+    from moisac.atomic import atomic_write
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     paths = [out / f"{spec.name}.png", out / f"{spec.name}.pdf"]
-    fig.savefig(paths[0], dpi=300)
-    fig.savefig(paths[1])
     import matplotlib.pyplot as plt
 
-    plt.close(fig)
+    try:  # atomic writes: a read-only or missing --out is one StorageError naming the path
+        atomic_write(paths[0], lambda f: fig.savefig(f, format="png", dpi=300))
+        atomic_write(paths[1], lambda f: fig.savefig(f, format="pdf"))
+    finally:
+        plt.close(fig)
     return paths

@@ -41,7 +41,10 @@ def _rows(spec: Spec, cache: str | Path | None, stale: bool = False):
     index = stale_index(p.cache) if stale and p.pending else {}
     for r in p.runs:
         key = r.key if p.cache.done(r.key) else index.get(r.base_key)
-        res = p.cache.read(key) if key else None
+        try:
+            res = p.cache.read(key) if key else None
+        except (OSError, ValueError):  # a stale run whose result does not parse: left out
+            res = None
         base = {"method": r.method, "family": r.family, **{k: v for k, v in r.point}, "seed": r.seed, "key": r.key,
                 "stale": key is not None and key != r.key}
         yield r, base, res
