@@ -1,0 +1,110 @@
+"""Every bad input of issue 12 refused cleanly: exit 2, the flag, field or path named, no traceback, and
+nothing stored before changed (every file of the workspace hashed before and after).
+
+Each row is the argv of `moisac` (run in-process through `moisac.cli.main`); ``{run}`` is a finished
+`moisac train` run directory, ``{study}``/``{cache}`` a tiny study and its filled cache, ``{typo}`` a
+study file with a misspelt key, ``{file}`` a regular file (a path under it cannot be written: we may run
+as root, where chmod blocks nothing).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from moisac.cli import main
+
+STUDY = """
+title = "tiny"
+methods = ["sensing-optimal"]
+seeds = [0, 1]
+metrics = ["return", "rate", "gain_db", "energy"]
+[scenario]
+"horizon.slots" = 3
+[run]
+eval_episodes = 1
+[plot]
+kind = "bars"
+[profiles.quick]
+run = { eval_episodes = 1 }
+"""
+TRAIN = ["train", "--algo", "ddpg", "--episodes", "1", "--set", "horizon.slots=3", "--eval-episodes", "1",
+         "--hp", "hidden=8", "--hp", "batch_size=4", "--hp", "learning_starts=2", "--hp", "buffer_size=32", "--quiet"]
+DDPG = ["train", "--algo", "ddpg", "--episodes", "1", "--set", "horizon.slots=3", "--out", "{run}", "--quiet"]
+HOVER = ["train", "--algo", "ao-hover", "--set", "horizon.slots=3", "--out", "{run}", "--quiet"]
+
+ROWS = [
+    # Tracebacks instead of errors (issue 12)
+    (["demo", "--episodes", "0"], "--episodes"),
+    (["demo", "--episodes", "-2"], "--episodes"),
+    (["demo", "--seed", "-5"], "--seed"),
+    ([*DDPG, "--checkpoint-every", "0"], "--checkpoint-every"),
+    ([*DDPG, "--device", "tpu"], "--device"),
+    (["demo", "--set", "bs.power_dbm=1e308"], "bs.power_dbm"),
+    (["study", "plot", "{study}", "--cache", "{cache}", "--out", "{file}/figs"], "{file}/figs"),
+    (["study", "table", "{study}", "--cache", "{cache}", "--csv", "{file}/t.csv"], "{file}/t.csv"),
+    (["diagnose", "{run}", "--episodes", "1", "--json", "{file}/d.json"], "{file}/d.json"),
+    # Accepted although wrong (issue 12)
+    ([*DDPG, "--eval-episodes", "0"], "--eval-episodes"),
+    ([*HOVER, "--eval-episodes", "0"], "--eval-episodes"),
+    ([*HOVER, "--seed", "-5"], "--seed"),
+    ([*DDPG, "--seed", "-5"], "--seed"),
+    ([*DDPG, "--eval-every", "-1"], "--eval-every"),
+    (["demo", "--set", "horizon.slots=1e12"], "horizon.slots"),
+    (["demo", "--set", "bs.power_dbm=400"], "bs.power_dbm"),
+    # other flags
+    ([*DDPG, "--set", "bs.powr_dbm=30"], "bs.powr_dbm"),
+    ([*DDPG, "--hp", "hiden=8"], "hiden"),
+    ([*DDPG, "--seeds", "0"], "--seeds"),
+    ([*DDPG, "--episodes", "0"], "--episodes"),
+    (["train", "--algo", "td3", "--out", "{run}"], "--algo"),
+    ([*HOVER, "--hp", "hidden=8"], "--hp"),
+    (["diagnose", "{run}", "--episodes", "0"], "--episodes"),
+    (["diagnose", "{file}"], "{file}"),
+    (["study", "run", "{typo}", "--cache", "{cache}"], "metods"),
+    (["study", "run", "{study}", "--cache", "{cache}", "--workers", "0"], "--workers"),
+    (["study", "run", "{study}", "--cache", "{cache}", "--device", "tpu"], "--device"),
+    (["study", "run", "{study}", "--cache", "{file}/cache", "--quiet"], "{file}/cache"),
+    (["study", "table", "{study}", "--cache", "{cache}", "--profile", "quik"], "quik"),
+]
+# scenario fields: --set FIELD=VALUE refused by demo, naming FIELD
+FIELDS = ["uav.altitude=-5", "uav.v_max=0", "bs.antennas=0", "irs.lx=0", "horizon.slots=0", "horizon.slot_duration=0",
+          "geometry.x_max=-1", "channel.noise_dbm=nan", "uav.start=[0,1e9]", "bs.position=[1e9,0,10]",
+          "users.walk_speed=-1", "reward.zeta=[1,1]", "reward.penalty=-1", "users.placement=foo", "bs.power_dbm=-100",
+          "horizon.slots=3.5"]
+ROWS += [(["demo", "--set", s], s.split("=")[0]) for s in FIELDS]
+
+
+@pytest.fixture(scope="module")
+def ws(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ws")
+    study, typo = root / "tiny.toml", root / "typo.toml"
+    study.write_text(textwrap.dedent(STUDY))
+    typo.write_text(textwrap.dedent(STUDY).replace('methods = ', 'metods = '))
+    assert main(["study", "run", str(study), "--cache", str(root / "cache"), "--quiet"]) == 0
+    assert main([*TRAIN, "--out", str(root / "run")]) == 0
+    (root / "file").write_text("a regular file\n")
+    return {"run": str(root / "run"), "study": str(study), "cache": str(root / "cache"), "typo": str(typo),
+            "file": str(root / "file"), "root": root}
+
+
+def digest(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() + oct(p.stat().st_mode)
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("argv,name", ROWS, ids=[" ".join(a[:2] + a[-2:]) for a, _ in ROWS])
+def test_bad_input_exits_2_naming_it_and_changes_nothing(argv, name, ws, capsys):
+    argv = [a.format(**ws) for a in argv]
+    name = name.format(**ws)
+    before = digest(ws["root"])
+    code = main(argv)
+    out, err = capsys.readouterr()
+    assert code == 2, (out, err)
+    assert err.startswith("moisac: error: ") and name in err, err
+    assert "Traceback" not in err + out
+    assert len(err.strip().splitlines()) == 1, err
+    assert digest(ws["root"]) == before
