@@ -86,6 +86,7 @@ MAX_IRS_SIDE = 256  # Lx, Ly (L = Lx Ly <= MAX_IRS_ELEMENTS)
 MAX_IRS_ELEMENTS = 4096
 MAX_USERS = 256  # N
 MAX_EXTENT = 1e6  # x_max, y_max, altitudes, |coordinates| in m
+MAX_SPEED = 343.0  # m/s: v_max and walk_speed below the speed of sound (a rotary-wing model)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -207,7 +208,8 @@ class UAV:
                "two finite coordinates")
         _check(_finite(self.altitude) and 0 < self.altitude <= MAX_EXTENT, f"{p}.altitude", self.altitude,
                f"a number in (0, {MAX_EXTENT:g}] (m)")
-        _check(_finite(self.v_max) and self.v_max > 0, f"{p}.v_max", self.v_max, "a finite number > 0")
+        _check(_finite(self.v_max) and 0 < self.v_max <= MAX_SPEED, f"{p}.v_max", self.v_max,
+               f"a number in (0, {MAX_SPEED:g}] (m/s)")
         for name in ("p_a", "p_b", "v_tip", "v_a", "d_0", "rho", "solidity", "disc_area"):
             v = getattr(self, name)
             ok = _finite(v) and (v > 0 if name in ("v_tip", "v_a") else v >= 0)
@@ -229,8 +231,8 @@ class Users:
                f"1..{MAX_USERS} users")
         for i, q in enumerate(self.positions):
             _check(len(q) == 3 and all(_finite(c) for c in q), f"{p}.positions[{i}]", q, "three finite coordinates")
-        _check(_finite(self.walk_speed) and self.walk_speed >= 0, f"{p}.walk_speed", self.walk_speed,
-               "a finite number >= 0")
+        _check(_finite(self.walk_speed) and 0 <= self.walk_speed <= MAX_SPEED, f"{p}.walk_speed", self.walk_speed,
+               f"a number in [0, {MAX_SPEED:g}] (m/s)")
 
     @property
     def count(self) -> int:
@@ -251,7 +253,7 @@ class Reward:
         _check(all(_finite(z) and z >= 0 for z in self.zeta) and sum(self.zeta) > 0, f"{p}.zeta",
                self.zeta, "three finite weights >= 0, not all zero")
         _check(_finite(self.penalty) and self.penalty >= 0, f"{p}.penalty", self.penalty,
-               "a finite number >= 0")
+               f"a number in [0, {MAX_SPEED:g}] (m/s)")
         _check(_finite(self.gain_floor_db), f"{p}.gain_floor_db", self.gain_floor_db, "a finite number (dB)")
 
 
