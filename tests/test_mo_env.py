@@ -1,7 +1,7 @@
 """The MO environment carries the boundary penalty (issue 12): the linear scalarisation of its vector reward
 [R^U, G', E', -violation] with [zeta1 eta1, zeta2 eta2, zeta3 eta3, PV] is the scalar reward of Eq. 24.
 
-MO-Gymnasium's `LinearReward` is used when mo_gymnasium is installed; otherwise (as in this project's venv)
+MO-Gymnasium's `LinearReward` is used (mo-gymnasium is in the test extra); without it
 the test applies the same scalarisation by hand: ``np.dot(vector_reward, weights)``, which is all
 ``mo_gymnasium.wrappers.LinearReward.step`` does.
 """
@@ -26,7 +26,7 @@ F32 = np.finfo(np.float32).eps
 def _linear(env, weights):
     """step(a) -> (scalarised reward, vector reward) as MO-Gymnasium's LinearReward would give it."""
     if LinearReward is not None:
-        wrapped = LinearReward(env, weights=weights)
+        wrapped = LinearReward(env, weight=np.asarray(weights, dtype=float))
 
         def step(a):
             _, r, _, _, info = wrapped.step(a)
