@@ -22,18 +22,13 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from . import physics
+from . import kernels, physics
 from .scenario import UAV, Scenario
 
 __all__ = ["BatchMDP", "StepResult", "decode_action", "encode_action", "decode_observation", "energy_bounds"]
 
-# Row-wise dot products (a gufunc in numpy >= 2, several times cheaper per call than einsum).
-_vecdot = getattr(np, "vecdot", None) or (lambda x, y: np.einsum("...i,...i->...", x, y))
 
 _SQRT_HALF = np.sqrt(0.5)  # the scale of `physics.draw_nlos`: CN(0, 1) = (x + j y) / sqrt(2)
-# The step's constants as 0-d arrays: numpy converts a Python float operand on every call (same values).
-_ZERO, _ONE, _NEG_ONE, _HALF, _TEN, _PI, _SQRT_HALF_0D = (np.array(c) for c in (0.0, 1.0, -1.0, 0.5, 10.0, np.pi,
-                                                                                  _SQRT_HALF))
 
 
 def energy_bounds(uav: UAV, slot_duration: float) -> tuple[float, float]:
@@ -200,7 +195,7 @@ class BatchMDP:
             groups.setdefault(s.uav, []).append(k)
         self._uav_groups = {u: np.array(ix) for u, ix in groups.items()}
         bounds = np.array([energy_bounds(s.uav, s.horizon.slot_duration) for s in scs])
-        self.e_min, self.e_max = bounds[:, 0], bounds[:, 1]
+        self.e_min, self.e_max = bounds[:, 0].copy(), bounds[:, 1].copy()
         self.rngs: list[np.random.Generator] = [np.random.default_rng(k) for k in range(K)]
         self.t = 0
         # The slot's evaluator holds the users and the target; q_u (K, N, 3) and q_g (K, 3) are views of
@@ -208,28 +203,23 @@ class BatchMDP:
         ev = self._eval = physics.SlotEvaluator(self.link, self.noise, K)
         self.q_u = ev.targets[:self.N, :, :K].transpose(2, 0, 1)
         self.q_g = ev.targets[self.N, :, :K].T
-        # The evaluator's inputs this MDP writes, copies 0..K-1 (views).
-        self._ev_q, self._ev_theta, self._ev_W = ev.q_r[:, :K], ev.theta[:, :K], ev.W[..., :K]
-        self._ev_power, self._ev_nlos = ev.w_power[:K], ev.nlos[..., :K]
         self._qr = np.zeros((3, K))
         self.q_r = self._qr.T
         self._area_t = np.ascontiguousarray(self.area.T)  # (2, K)
         self._neg_penalty = -self.penalty
-        # Copies scored before the move: None (none), True (all) or their mask.
-        before = ~self.after_move
-        self._before_move = None if not before.any() else True if before.all() else before
+        # P(v)'s constants per copy (8, K), as `physics.propulsion_power` uses them.
+        self._prop = np.ascontiguousarray(
+            np.array([[float(c) for c in physics._propulsion_constants(s.uav)] for s in scs]).T)
         # Constant per batch: the walking copies, the buffer of a slot's normals, the observation's
         # constant part.
         self._walkers = np.flatnonzero(self.walk > 0)
         self._walk_step = self.walk[self._walkers] * self.t_d[self._walkers]  # metres per slot
         self._walk_area = self.area[self._walkers]
-        self._mn = self.M * self.N
         # Random draws: a block of slots per copy (one slot without draw_ahead; at most ~16 MB).
         per_slot = K * self.N * (self.M * 2 + 1)
         self._block = max(1, min(self.T, (1 << 21) // per_slot)) if draw_ahead else 1
         self._normals = np.empty((K, self._block, self.N, self.M, 2))
         self._headings = np.empty((self._walkers.size, self._block, self.N))
-        self._g_n = self._normals.view(complex)[..., 0].transpose(2, 3, 1, 0)  # (N, M, block, K): x + j y
         self._drawn = (0, 0)  # the block holds slots [t0, t1)
         self._block_start: list[dict[str, Any]] = []
         self._scratch: dict[type, np.random.Generator] = {}
@@ -351,9 +341,9 @@ class BatchMDP:
         normals *= _SQRT_HALF
         return {"q_u": qs, "nlos": normals.view(complex)[..., 0]}
 
-    def _slot_draws(self) -> None:
-        """This slot's draws (`_draw_block` when the block is used up): moves the walking users and puts
-        the NLoS parts g_N into the evaluator."""
+    def _slot_draws(self) -> int:
+        """This slot's draws (`_draw_block` when the block is used up): moves the walking users; returns
+        the slot's index in the block, whose normals `kernels.mdp_step` turns into the NLoS parts g_N."""
         if self.t >= self._drawn[1]:
             self._draw_block()
         i = self.t - self._drawn[0]
@@ -361,7 +351,7 @@ class BatchMDP:
             w = self._walkers
             self.q_u[w] = _walk_users(self.q_u[w], self._headings[:, i], self._walk_step, self._walk_area)
             self._users_moved()
-        np.multiply(self._g_n[..., i, :], _SQRT_HALF_0D, out=self._ev_nlos)  # as `physics.draw_nlos`
+        return i
 
     # -- state ------------------------------------------------------------------------------------
     def _users_moved(self) -> None:
@@ -406,31 +396,13 @@ class BatchMDP:
         return out
 
     # -- dynamics ---------------------------------------------------------------------------------
-    def _decode_beams(self, a: np.ndarray) -> None:
-        """Put the beamformers and phases of clipped actions ``a (K, A)`` (`decode_action`) into the
-        evaluator: ``W_raw (M, N, K)`` with its full-power scale ``P_max / ||W_raw||_F^2``, and theta."""
-        K, mn = self.K, self._mn
-        at = a.T  # (A, K)
-        W = self._ev_W
-        W.real = at[:mn].reshape(self.M, self.N, K)
-        W.imag = at[mn:2 * mn].reshape(self.M, self.N, K)
-        n2 = _vecdot(a[:, :2 * mn], a[:, :2 * mn])  # ||W_raw||_F^2
-        if not np.logical_and.reduce(n2):  # a W_raw of zeros has no direction: equal power everywhere
-            zero = n2 == 0.0
-            W[..., zero] = 1.0
-            n2[zero] = mn
-        np.divide(self.p_max, n2, out=self._ev_power)
-        np.multiply(at[2 * mn:2 * mn + self.L] + _ONE, _PI, out=self._ev_theta)  # pi (a + 1)
-
     def _move(self, v: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 15 for speeds and yaws (K,): the new horizontal positions (2, K), clipped to the area,
         and whether the move left it (K,) bool. The state is not changed."""
-        heading = np.empty((2, self.K))
-        np.cos(yaw, out=heading[0])
-        np.sin(yaw, out=heading[1])
-        xy = self._qr[:2] + (v * self.t_d) * heading
-        clipped = np.minimum(np.maximum(xy, _ZERO), self._area_t)
-        return clipped, np.logical_or.reduce(clipped != xy, axis=0)
+        out = np.empty((3, self.K))
+        per = lambda x: np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (self.K,)))  # noqa: E731
+        kernels.move(self._qr, per(v), per(yaw), self.t_d, self._area_t, out)
+        return out[:2], out[2] != 0.0
 
     def scored_positions(self, v: np.ndarray, yaw: np.ndarray) -> np.ndarray:
         """Where `step` will score the next slot for speeds v and yaws (K,) (decoded, `decode_action`):
@@ -449,44 +421,27 @@ class BatchMDP:
             raise ValueError(f"actions must have shape {(K, self.action_dim)}, got {actions.shape}")
         if self.t >= self.T:
             raise RuntimeError("the episode has ended (t = T): call reset() first")
-        # Decoding (`decode_action`): W, theta into the evaluator; v, yaw.
-        a = np.minimum(np.maximum(actions, _NEG_ONE), _ONE)
-        self._decode_beams(a)
-        v = _HALF * (a[:, -2] + _ONE) * self.v_max
-        yaw = _PI * a[:, -1]
-
-        # Eq. 15, clipped to the area; leaving it costs the penalty PV. The scored position: after the
-        # move (mdp.evaluate_at = "after_move") or before it.
-        q_eval = self._ev_q
-        if self._before_move is not None:
-            np.copyto(q_eval, self._qr)
-        clipped, violation = self._move(v, yaw)
-        self._qr[:2] = clipped
-        if self._before_move is None:
-            np.copyto(q_eval, self._qr)
-        elif self._before_move is not True:
-            np.copyto(q_eval, self._qr, where=~self._before_move)
-
-        # The slot's draws (the users' random walk, then each copy's NLoS), then its scores.
-        self._slot_draws()
-        rate, gain = self._eval()
-        gain_db = _TEN * np.log10(np.maximum(gain, self.gain_floor))
-        energy = self.propulsion(v) * self.t_d
-        energy_n = (self.e_max - energy) / (self.e_max - self.e_min)
-
-        vec = np.empty((K, 3))
-        vec[:, 0], vec[:, 1], vec[:, 2] = rate, gain_db, energy_n
-        terms = np.empty((K, 4))  # zeta_i eta_i v_i, then -PV violation
-        np.multiply(self.weights, vec, out=terms[:, :3])
-        np.multiply(self._neg_penalty, violation, out=terms[:, 3])
-        reward = np.add.reduce(terms, axis=-1)  # = sum_i zeta_i eta_i v_i - PV violation (Eq. 24)
+        # The slot's draws (the users' random walk, then each copy's NLoS); they do not depend on the
+        # action. Then, per copy, in one compiled loop (`kernels.mdp_step`): decoding (`decode_action`),
+        # Eq. 15 clipped to the area (leaving it costs the penalty PV), the scored position (after the
+        # move, or before it: mdp.evaluate_at), R^U and G (`physics.SlotEvaluator`), E (Eq. 16) and
+        # the reward r = sum_i zeta_i eta_i v_i - PV violation (Eq. 24).
+        slot = self._slot_draws()
+        ev = self._eval
+        out = np.empty((K, 13))
+        kernels.mdp_step(actions, self.M, self.N, self.L, self.p_max, self.v_max, self.t_d, self._area_t, self._qr,
+                     self.after_move, self._prop, self.weights, self._neg_penalty, self.gain_floor, self.e_min,
+                     self.e_max, self._normals, slot, ev.Lx, ev.Ly, ev.q_b, ev.q_r, ev.targets, ev.expo, ev.L0,
+                     ev.sqrt_L0, ev.theta, ev.W, ev.w_power, ev.nlos, ev.los, ev.f, ev.noise, out)
+        vec, terms = out[:, 0:3], out[:, 3:7]  # [R^U, 10 log10 G, E'], then zeta_i eta_i v_i and -PV violation
+        reward, gain, energy, v, yaw, violation = out[:, 7:].T.copy()
         self.t += 1
         terminated = np.zeros(K, dtype=bool)
         if self.t >= self.T:
             terminated[:] = True
         info = {
-            "rate": rate, "gain": gain, "gain_db": gain_db, "energy": energy, "energy_norm": energy_n,
-            "position": self.q_r.copy(), "speed": v, "yaw": yaw, "violation": violation,
+            "rate": vec[:, 0], "gain": gain, "gain_db": vec[:, 1], "energy": energy, "energy_norm": vec[:, 2],
+            "position": self.q_r.copy(), "speed": v, "yaw": yaw, "violation": violation != 0.0,
             "vector_reward": vec, "reward_terms": terms,
         }
         return StepResult(self.observation(), reward, vec, terminated, info)

@@ -24,6 +24,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from . import kernels
 from .scenario import UAV, Scenario
 
 __all__ = [
@@ -331,75 +332,20 @@ def sensing_gain_bound(beta_br: np.ndarray, L: int, M: int, p_max: float | np.nd
 
 
 # ----------------------------------------------------------------------------------------------
-# exp(j x) by table, for the fused slot evaluation
-# ----------------------------------------------------------------------------------------------
-
-# exp(j x) = T[m mod NT] * exp(j h r) with x = (m + r) h, h = 2 pi / NT, |r| <= 1/2: |h r| <= 1.9e-4, so
-# cos(h r) = 1 - (h r)^2 / 2 and sin(h r) = h r - (h r)^3 / 6 are exact to 6e-17. T is rounded from
-# extended precision where the platform has it. Agrees with np.exp(1j x) to |x| 1e-16 + 3e-16, in about
-# a dozen SIMD passes: several times cheaper than np.cos + np.sin, which are scalar libm calls here.
-_NT = 16384
-_ld = np.longdouble
-_TAB_ANG = np.arange(_NT, dtype=_ld) * (8 * np.arctan(_ld(1)) / _NT)
-_TAB = np.cos(_TAB_ANG).astype(float) + 1j * np.sin(_TAB_ANG).astype(float)
-del _ld, _TAB_ANG
-_TURN = _NT / (2 * np.pi)
-_H = 2 * np.pi / _NT
-_C1, _S2 = -_H ** 2 / 2, -_H ** 3 / 6
-# As 0-d arrays: numpy converts a Python float operand on every call (same values, so same results).
-_EXPJ_CONSTANTS = (np.array(_TURN), np.array(_NT - 1, dtype=np.intp), np.array(_C1), np.array(_S2), np.array(_H),
-                   np.array(1.0))
-_PI, _ONE = np.array(np.pi), np.array(1.0)
-_PHASE_BOUND = 6 * np.pi  # the evaluator's theta: |theta| at most this (wider phases are wrapped first)
-
-
-def _expj(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """exp(j x) (x's shape, complex128; into ``out`` if given) by table and series (above), for
-    |x| <= 8 pi (NaN gives NaN). Element by element, so a value never depends on its neighbours or on
-    the array's size."""
-    turn, mask, c1, s2, h, one = _EXPJ_CONSTANTS
-    u = np.multiply(x, turn)
-    m = np.rint(u)
-    idx = m.astype(np.intp)
-    np.bitwise_and(idx, mask, out=idx)  # m mod NT
-    r = np.subtract(u, m, out=u)
-    z = np.multiply(r, r, out=m)
-    if out is None:
-        out = np.empty(x.shape, dtype=complex)
-    re, im = out.real, out.imag
-    np.multiply(z, c1, out=re)
-    re += one  # cos(h r) = 1 - (h r)^2 / 2
-    np.multiply(z, s2, out=im)
-    im += h
-    im *= r  # sin(h r) = h r - (h r)^3 / 6
-    out *= _TAB.take(idx, mode="clip")
-    return out
-
-
-# ----------------------------------------------------------------------------------------------
 # Fused slot evaluation: positions, W, theta -> (R^U, G); what `moisac.mdp.BatchMDP.step` runs
 # ----------------------------------------------------------------------------------------------
 
 
-_PAD = 8  # the evaluator works on a multiple of this many copies (see `SlotEvaluator`)
-
-
-def _padded(B: int) -> int:
-    """The number of copies a batch of B is computed on: B rounded up to a multiple of `_PAD`."""
-    return max(_PAD, -(-B // _PAD) * _PAD)
-
-
-def _per_copy(x, B: int, Bp: int, tail: tuple[int, ...] = ()) -> np.ndarray:
-    """A parameter broadcast to B copies, padded to Bp by repeating the last, batch last and
-    contiguous: tail + (Bp,), float64."""
+def _per_copy(x, B: int, tail: tuple[int, ...] = ()) -> np.ndarray:
+    """A parameter broadcast to B copies, batch last and contiguous: tail + (B,), float64."""
     x = np.broadcast_to(np.asarray(x, dtype=float), (B,) + tail)
-    x = np.concatenate([x, np.broadcast_to(x[-1:], (Bp - B,) + tail)])
     return np.ascontiguousarray(np.moveaxis(x, 0, -1))
 
 
 class SlotEvaluator:
     """One slot's ``(R^U, G)`` for B copies with fixed link parameters (BS, exponents, Rician factor,
-    noise): the fused evaluation that `moisac.mdp.BatchMDP.step` runs, about 50 numpy calls whatever B.
+    noise): the fused evaluation that `moisac.mdp.BatchMDP.step` runs, one compiled loop over the
+    copies (`moisac.kernels`).
 
     Equals, to ~1e-14 relative (rounding only)::
 
@@ -411,18 +357,15 @@ class SlotEvaluator:
     ``b^H Phi H_br w = sqrt(beta_br) S_g alpha_b^H w``, with ``s_n = sqrt(L0 / d_ru_n^iota_ru)`` (Eq. 4)
     and ``S_t = sum_l conj(a_t,l) e^{j theta_l} alpha_br_l`` for every user t and the target (Eqs. 7,
     14): a UPA sum ``sum_lx zx^lx sum_ly zy^ly e^{j theta}`` with ``z = e^{j pi (k_r->t + k_b->r)}``.
-    Nothing of size L x M is formed; exp(j x) is a table look-up (`_expj`); the direct links' LoS part
-    (Eq. 1) is computed once per users' positions (`refresh`).
+    Nothing of size L x M is formed; the direct links' LoS part (Eq. 1) is computed once per users'
+    positions (`refresh`).
 
-    Inputs live in the evaluator, batch last and padded to ``Bp`` (B rounded up to a multiple of 8)
-    copies: write copies ``[..., :B]`` of ``q_r (3, Bp)`` (UAV positions), ``theta (L, Bp)`` (within
-    +-6 pi; the environment's are in [0, 2 pi]), ``W (M, N, Bp)`` complex128 (the beamformers are
-    ``sqrt(w_power) W``), ``w_power (Bp,)``, ``nlos (N, M, Bp)`` complex128 (g_N) and ``targets
-    (N + 1, 3, Bp)`` (the users, then the sensing target; ``link``'s at first; call `refresh` after
-    moving users), all float64 unless said, then call. The pads hold a valid slot (copy B - 1's link,
-    the UAV just off its BS). Every numpy loop runs along the copies, contiguous, on a multiple of 8
-    of them, so numpy takes the same (SIMD) path for every copy: a copy's numbers do not depend on B
-    or on its place in the batch, bit for bit.
+    Inputs live in the evaluator, batch last: write copies ``[..., :B]`` of ``q_r (3, B)`` (UAV
+    positions), ``theta (L, B)``, ``W (M, N, B)`` complex128 (the beamformers are ``sqrt(w_power) W``),
+    ``w_power (B,)``, ``nlos (N, M, B)`` complex128 (g_N) and ``targets (N + 1, 3, B)`` (the users,
+    then the sensing target; ``link``'s at first; call `refresh` after moving users), all float64
+    unless said, then call. Every input starts as a valid slot (the UAV just off its BS). A copy's
+    numbers depend on its own inputs only, bit for bit: not on B or on its place in the batch.
 
     ``link``: a `LinkParams` whose parameters broadcast to (B,); ``noise_power``: sigma^2, (B,) or a
     scalar; N is that of ``link.q_u``.
@@ -431,121 +374,46 @@ class SlotEvaluator:
     def __init__(self, link: LinkParams, noise_power: float | np.ndarray, batch: int):
         p = LinkParams.of(link)
         B = int(batch)
-        Bp = _padded(B)
-        self.B, self.Bp, self.M, self.Lx, self.Ly = B, Bp, p.M, p.Lx, p.Ly
+        self.B, self.M, self.Lx, self.Ly = B, p.M, p.Lx, p.Ly
         N = self.N = np.shape(p.q_u)[-2]
-        per = lambda x, tail=(): _per_copy(x, B, Bp, tail)  # noqa: E731
-        self.q_b = per(p.q_b, (3,))  # (3, Bp)
+        per = lambda x, tail=(): _per_copy(x, B, tail)  # noqa: E731
+        self.q_b = per(p.q_b, (3,))  # (3, B)
         self.L0 = per(p.L0)
         self.sqrt_L0 = np.sqrt(self.L0)
         self.iota_bu = per(p.iota_bu)
         eta = per(p.rician)
         self.c_los, self.c_nlos = np.sqrt(eta / (eta + 1)), np.sqrt(1 / (eta + 1))
         self.noise = per(noise_power)
-        # d^2 ** expo: the amplitudes d_br^(-iota_br / 2), then d_ru_n^(-iota_ru / 2) (Eqs. 2, 4); (N + 1, Bp).
-        self.expo = np.empty((1 + N, Bp))
+        # d^2 ** expo: the amplitudes d_br^(-iota_br / 2), then d_ru_n^(-iota_ru / 2) (Eqs. 2, 4); (N + 1, B).
+        self.expo = np.empty((1 + N, B))
         self.expo[0] = -0.25 * per(p.iota_br)
         self.expo[1:] = -0.25 * per(p.iota_ru)
-        # Inputs, every copy (pads included) a valid slot until written; theta is a view of the phases.
         T, L, M = N + 1, self.Lx * self.Ly, self.M
-        self.targets = np.empty((T, 3, Bp))
+        self.targets = np.empty((T, 3, B))
         self.targets[:N] = per(p.q_u, (N, 3))
         self.targets[N] = per(p.q_g, (3,))
         self.q_r = self.q_b + np.array([[0.5], [0.25], [1.0]])
-        self._ph = np.zeros((2 * T + 1 + L, Bp))
-        self.theta = self._ph[2 * T + 1:]
-        self.W = np.ones((M, N, Bp), dtype=complex)
-        self.w_power = np.ones(Bp)
-        self.nlos = np.zeros((N, M, Bp), dtype=complex)
-        # Scratch arrays reused call after call (the results are fresh arrays).
-        self._D = np.empty((T + 1, 3, Bp))
-        # Phasors: EZ[1] = exp(j phases) (2T + 1 + L, Bp); EZ[m, :2T + 1] = their powers m (Z).
-        self._EZ = np.empty((max(self.Lx, self.Ly, M, 2), 2 * T + 1 + L, Bp), dtype=complex)
-        self._EZ[0] = 1.0
-        self._A = np.empty((T, self.Ly, Bp), dtype=complex)
-        self._R = np.empty((T, M, Bp), dtype=complex)
-        self._Y = np.empty((T, N, Bp), dtype=complex)
+        self.theta = np.zeros((L, B))
+        self.W = np.ones((M, N, B), dtype=complex)
+        self.w_power = np.ones(B)
+        self.nlos = np.zeros((N, M, B), dtype=complex)
+        self.los = np.empty((N, M, B), dtype=complex)
+        self.f = np.empty((N, B))
         self.refresh()
 
     def refresh(self) -> None:
         """Recompute the direct links of the users in ``targets[:N]`` (Eq. 1): ``conj(h_bu) = los + f
-        conj(g_N)`` with ``los (N, M, Bp)`` complex128, ``sqrt(L0/d^iota_bu) sqrt(eta/(eta+1)) conj(g_L)``,
-        and ``f (N, 1, Bp)`` float64, ``sqrt(L0/d^iota_bu) sqrt(1/(eta+1))``."""
-        d = self.targets[:self.N] - self.q_b  # (N, 3, Bp)
-        dist = np.sqrt(np.add.reduce(d * d, axis=1))  # (N, Bp)
-        scale = np.sqrt(self.L0 / dist ** self.iota_bu)  # as `channels` computes it
-        z = _expj(np.pi * (d[:, 0] / dist))  # conj(g_L[1]) = exp(j pi k_x)
-        los = np.empty((self.N, self.M, self.Bp), dtype=complex)
-        los[:, 0] = scale * self.c_los
-        for m in range(1, self.M):
-            np.multiply(los[:, m - 1], z, out=los[:, m])
-        self._los, self._f = los, (scale * self.c_nlos)[:, None, :]
+        conj(g_N)`` with ``los (N, M, B)`` complex128, ``sqrt(L0/d^iota_bu) sqrt(eta/(eta+1)) conj(g_L)``,
+        and ``f (N, B)`` float64, ``sqrt(L0/d^iota_bu) sqrt(1/(eta+1))``."""
+        kernels.direct_links(self.B, self.q_b, self.targets, self.L0, self.iota_bu, self.c_los, self.c_nlos,
+                             self.los, self.f)
 
     def __call__(self, nlos: bool = True, w_power: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """``(R^U (B,), G (B,))``, float64, of the inputs (class docstring); ``nlos=False``: the LoS mean
         of the direct links (``self.nlos`` unused); ``w_power=False``: beamformers ``W`` (no scale)."""
-        N, M, Lx, Ly, B, Bp = self.N, self.M, self.Lx, self.Ly, self.B, self.Bp
-        T = N + 1
-        add, mul = np.add, np.multiply
-        # Geometry: D[0] = q_r - q_b (BS -> IRS), D[1 + t] = q_t - q_r (IRS -> user t, then target).
-        D = self._D
-        np.subtract(self.q_r, self.q_b, out=D[0])
-        np.subtract(self.targets, self.q_r, out=D[1:])
-        d2 = add.reduce(mul(D, D), axis=1)  # (T + 1, Bp) squared distances
-        ip = np.sqrt(d2)
-        np.divide(_PI, ip, out=ip)
-        kp = mul(D[:, :2], ip[:, None])  # (T + 1, 2, Bp): pi k_x, pi k_y
-        # Phases: pi (k_t + k_br) in x and y for each t, pi k_br_x (alpha_b), then theta; their phasors.
-        ph = self._ph
-        add(kp[1:], kp[0], out=ph[:2 * T].reshape(T, 2, Bp))
-        ph[2 * T] = kp[0, 0]
-        EZ = self._EZ
-        E = _expj(ph, out=EZ[1])
-        # Powers z^0..z^(Lp - 1) of the 2T + 1 geometric phasors: the UPA's x and y steps, conj(alpha_b).
-        Z = EZ[:, :2 * T + 1]  # (Lp, 2T + 1, Bp); Z[0] = 1, Z[1] = E[:2T + 1]
-        for m in range(2, len(Z)):
-            mul(Z[m - 1], Z[1], out=Z[m])
-        ab_c = Z[:M, 2 * T]  # conj(alpha_b) (M, Bp)
-        # S_t = sum_lx zx_t^lx sum_ly zy_t^ly e^{j theta[lx Ly + ly]} (T, Bp): A = Zx^T V copy by copy,
-        # then S_t = sum_ly A[t, ly] zy_t^ly. (matmul on these strides runs numpy's own loop per copy.)
-        V = E[2 * T + 1:].reshape(Lx, Ly, Bp).transpose(2, 0, 1)  # (Bp, Lx, Ly)
-        A = self._A
-        np.matmul(Z[:Lx, 0:2 * T:2].transpose(2, 1, 0), V, out=A.transpose(2, 0, 1))  # A (T, Ly, Bp)
-        S = add.reduce(mul(A, Z[:Ly, 1:2 * T:2].transpose(1, 0, 2), out=A), axis=1)
-        # Amplitudes: amp[0] = d_br^(-iota_br/2), amp[1 + n] = d_ru_n^(-iota_ru/2) (Eqs. 2, 4).
-        amp = np.power(d2[:T], self.expo)
-        sb = mul(self.sqrt_L0, amp[0])  # sqrt(beta_br)
-        # Rows (T, M, Bp): h~_n = conj(h_bu_n) + sqrt(beta_br) s_n S_n conj(alpha_b) (Eq. 7), then the
-        # sensing row sqrt(beta_br) S_g conj(alpha_b), whose products with W are b^H Phi H_br w_i (Eq. 14).
-        R = self._R
-        Ru = R[:N]
-        if nlos:
-            np.conjugate(self.nlos, out=Ru)
-            Ru *= self._f
-            Ru += self._los
-        else:
-            Ru[...] = self._los
-        aS = mul(amp[1:], mul(self.L0, amp[0]))  # sqrt(beta_br) s_n = L0 d_br^(-iota_br/2) d_ru_n^(-iota_ru/2)
-        aS = mul(S[:N], aS)
-        Ru += mul(aS[:, None], ab_c)
-        mul(ab_c, mul(S[N], sb), out=R[N])
-        Y = self._Y
-        np.matmul(R.transpose(2, 0, 1), self.W.transpose(2, 0, 1), out=Y.transpose(2, 0, 1))
-        Y = Y.view(float)  # (T, N, 2 Bp): h~_n w_i, then b^H Phi H_br w_i, as (re, im)
-        mul(Y, Y, out=Y)
-        P = add(Y[..., 0::2], Y[..., 1::2])  # (T, N, Bp): |h~_n w_i|^2, then |b^H Phi H_br w_i|^2
-        if w_power:
-            P *= self.w_power
-        # SINR (Eq. 11) and R^U (Eq. 10); G = sum_i |b^H Phi H_br w_i|^2 (Eq. 14).
-        sig = P[:N].reshape(N * N, Bp)[::N + 1]  # the diagonal |h~_n w_n|^2 (N, Bp)
-        den = add.reduce(P[:N], axis=1)
-        den -= sig
-        den += self.noise
-        sinr = np.divide(sig, den, out=den)
-        sinr += _ONE
-        rate = add.reduce(np.log2(sinr, out=sinr), axis=0)
-        G = add.reduce(P[N], axis=0)
-        return rate[:B], G[:B]
+        return kernels.evaluate(self.B, self.Lx, self.Ly, self.q_b, self.q_r, self.targets, self.expo, self.L0,
+                                self.sqrt_L0, self.theta, self.W, self.w_power, bool(w_power), bool(nlos),
+                                self.nlos, self.los, self.f, self.noise)
 
 
 _CHUNK = 4096  # slots per evaluator in `slot_objectives` (keeps its arrays in cache)
@@ -592,8 +460,6 @@ def slot_objectives(
     M, N, L = p.M, q_u.shape[-2], p.Lx * p.Ly
     if theta.shape[-1:] != (L,) or W.shape[-2:] != (M, N):
         raise ValueError(f"theta (..., {L}) and W (..., {M}, {N}) expected, got {theta.shape}, {W.shape}")
-    if theta.size and not np.abs(theta).max() <= _PHASE_BOUND:  # the evaluator's range (NaN stays NaN)
-        theta = np.mod(theta, 2 * np.pi)
     batch = np.broadcast_shapes(q_r.shape[:-1], q_u.shape[:-2], np.shape(p.L0))  # channels' batch
     if nlos is None and rng is not None:
         nlos = draw_nlos(rng, batch + (N, M))
