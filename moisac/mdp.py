@@ -25,7 +25,8 @@ from scipy.optimize import minimize_scalar
 from . import kernels, physics
 from .scenario import UAV, Scenario
 
-__all__ = ["BatchMDP", "StepResult", "decode_action", "encode_action", "decode_observation", "energy_bounds"]
+__all__ = ["BatchMDP", "StepResult", "decode_action", "encode_action", "decode_observation", "energy_bounds",
+           "move_uav"]
 
 
 _SQRT_HALF = np.sqrt(0.5)  # the scale of `physics.draw_nlos`: CN(0, 1) = (x + j y) / sqrt(2)
@@ -89,6 +90,25 @@ def encode_action(W: np.ndarray, theta: np.ndarray, v: np.ndarray, yaw: np.ndarr
     a_v = 2.0 * np.asarray(v) / v_max - 1.0
     a_yaw = np.asarray(yaw) / np.pi
     return np.clip(np.concatenate([flat.real, flat.imag, a_th, a_v[..., None], a_yaw[..., None]], axis=-1), -1, 1)
+
+
+def move_uav(q: np.ndarray, v: np.ndarray, yaw: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 15 clipped to the area, exactly as `BatchMDP.step` moves the UAV (the same compiled code):
+    ``q (..., 3)``, speeds ``v`` and yaws ``yaw`` (decoded, `decode_action`), broadcast together ->
+    (new positions (..., 3) float64, the violation (...) bool: the move left the area)."""
+    q, v, yaw = np.broadcast_arrays(np.asarray(q, dtype=float)[..., :3], np.asarray(v, dtype=float)[..., None],
+                                    np.asarray(yaw, dtype=float)[..., None])
+    shape = q.shape[:-1]
+    qr = np.array(q.reshape(-1, 3).T, order="C")
+    n = qr.shape[1]
+    t_d = np.full(n, float(scenario.horizon.slot_duration))
+    area = np.empty((2, n))
+    area[0], area[1] = scenario.geometry.x_max, scenario.geometry.y_max
+    out = np.empty((3, n))
+    kernels.move(qr, np.array(v[..., 0]).ravel(), np.array(yaw[..., 0]).ravel(), t_d, area, out)
+    new = qr.T.copy()
+    new[:, :2] = out[:2].T
+    return new.reshape(shape + (3,)), (out[2] != 0.0).reshape(shape)
 
 
 def _obs_scale(scs: Sequence[Scenario]) -> np.ndarray:
@@ -397,8 +417,8 @@ class BatchMDP:
 
     # -- dynamics ---------------------------------------------------------------------------------
     def _move(self, v: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. 15 for speeds and yaws (K,): the new horizontal positions (2, K), clipped to the area,
-        and whether the move left it (K,) bool. The state is not changed."""
+        """Eq. 15 for speeds and yaws (K,) (`kernels.move`, as the step): the new horizontal positions
+        (2, K), clipped to the area, and whether the move left it (K,) bool. The state is not changed."""
         out = np.empty((3, self.K))
         per = lambda x: np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), (self.K,)))  # noqa: E731
         kernels.move(self._qr, per(v), per(yaw), self.t_d, self._area_t, out)

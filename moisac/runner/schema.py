@@ -193,16 +193,21 @@ class Study:
         return _resolve(self, profile)
 
 
+def _read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file's table; ConfigError naming the file when it is unreadable or not TOML."""
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("<toml>", str(e), "valid TOML", source=str(path)) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError("FILE", str(path), f"a readable text file ({e})") from None
+
+
 def load_study(name_or_path: str | Path) -> Study:
     """Parse and check a study file, every profile of it; raises ConfigError naming file and key."""
     path = find_study(name_or_path)
     src = str(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError("<toml>", str(e), "valid TOML", source=src) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError("FILE", src, f"a readable text file ({e})") from None
+    raw = _read_toml(path)
     shared = _shared_profiles(path.parent / PROFILES_FILE)
     try:
         _check_table(raw, "", _top())
@@ -240,12 +245,7 @@ def _shared_profiles(path: Path) -> dict[str, dict[str, Any]]:
     if not path.is_file():
         return {}
     src = str(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError("<toml>", str(e), "valid TOML", source=src) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError("FILE", src, f"a readable text file ({e})") from None
+    raw = _read_toml(path)
     try:
         _check_profiles(raw, "")
         return {p: _body(p, raw, {}, "") for p in raw}

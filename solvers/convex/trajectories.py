@@ -31,7 +31,7 @@ import numpy as np
 
 from moisac import physics
 from moisac.env import IRSISACEnv
-from moisac.mdp import decode_action, energy_bounds
+from moisac.mdp import decode_action, energy_bounds, move_uav
 from moisac.scenario import Scenario
 from solvers.heuristic import encode_action, min_power_speed
 
@@ -117,17 +117,6 @@ def hover_point(scenario: Scenario, q_u: np.ndarray, cfg: EpisodeConfig | None =
     return q[top[int(np.argmax(vals))], :2]
 
 
-def _move(scenario: Scenario, q: np.ndarray, v: np.ndarray, yaw: np.ndarray):
-    """Eq. 15 clipped to the area, as `moisac.mdp.BatchMDP.step`: (new positions, violation)."""
-    t_d = scenario.horizon.slot_duration
-    xy = q[..., :2] + (np.asarray(v) * t_d)[..., None] * np.stack([np.cos(yaw), np.sin(yaw)], -1)
-    area = np.array([scenario.geometry.x_max, scenario.geometry.y_max])
-    clipped = np.clip(xy, 0.0, area)
-    out = np.broadcast_to(q, clipped.shape[:-1] + (3,)).copy()
-    out[..., :2] = clipped
-    return out, np.any(clipped != xy, axis=-1)
-
-
 def run_episode(method: str, scenario: Scenario, seed: int, channel_knowledge: str = "full",
                 config: EpisodeConfig | None = None) -> dict[str, np.ndarray]:
     """One episode of ``ao-hover`` or ``ao-greedy`` (module docstring) on ``IRSISACEnv(scenario)`` reset
@@ -178,7 +167,7 @@ def run_episode(method: str, scenario: Scenario, seed: int, channel_knowledge: s
             v = min(v_star, dist / t_d)
             yaw = float(np.arctan2(delta[1], delta[0])) if dist > 0 else 0.0
         else:
-            q_c, viol_c = _move(sc, q, cand_v, cand_yaw)
+            q_c, viol_c = move_uav(q, cand_v, cand_yaw, sc)
             q_e = q_c if after else np.broadcast_to(q, q_c.shape)
             score = proxy_values(slot_from_scenario(sc, q_e, nlos=nlos, q_u=q_u), weights)
             score = score + w_energy * cand_En - sc.reward.penalty * viol_c
@@ -187,7 +176,7 @@ def run_episode(method: str, scenario: Scenario, seed: int, channel_knowledge: s
         # The environment decodes the encoded action: use its own (v, yaw) to place the scored slot.
         a_move = encode_action(np.ones((sc.M, sc.N)), np.zeros(sc.L), np.asarray(v), np.asarray(yaw), v_max)
         _, _, v_dec, yaw_dec = decode_action(a_move, sc.M, sc.N, sc.L, sc.bs.p_max, v_max)
-        q_next, _ = _move(sc, q, v_dec, yaw_dec)
+        q_next, _ = move_uav(q, v_dec, yaw_dec, sc)
         q_eval = q_next if after else q
         key = (channel_knowledge, tuple(np.round(q_eval, 9)), tuple(np.round(q_u, 9).ravel()))
         if channel_knowledge == "los" and key in cache:
