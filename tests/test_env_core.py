@@ -22,7 +22,7 @@ import pytest
 
 from moisac import Scenario, physics
 from moisac.env import IRSISACEnv
-from moisac.mdp import BatchMDP, decode_action, decode_observation, encode_action, energy_bounds
+from moisac.mdp import BatchMDP, decode_action, decode_observation, encode_action, energy_bounds, move_uav
 from moisac.vec import BatchedIRSISACEnv
 from moisac.wrappers import FlightOnlyVecEnv, ZetaConditionedVecEnv
 
@@ -421,6 +421,25 @@ def test_flight_only_wrapper_takes_any_beamformer():
     assert term.all() and env.needs_reset
     env.step(np.zeros((2, 2)))  # NEXT_STEP autoreset: a new episode, the beamformer reset
     assert bf.resets == 2 and bf.calls == 3 and not env.needs_reset
+
+
+def test_move_uav_is_the_steps_move_bit_for_bit():
+    # The planners' Eq. 15 (mdp.move_uav) and the step's must agree exactly, clipping and violation too.
+    sc = Scenario().with_overrides({"horizon.slots": 6})
+    K = 5
+    m = BatchMDP([sc] * K)
+    m.reset()
+    acts = np.random.default_rng(3).uniform(-1.0, 1.0, (6, K, sc.action_dim))
+    acts[:, 0, -2:] = [1.0, 0.5]  # full speed out of the top edge from the start corner
+    for a in acts:
+        q = m.q_r.copy()
+        _, _, v, yaw = decode_action(a, sc.M, sc.N, sc.L, sc.bs.p_max, sc.uav.v_max)
+        want, viol = move_uav(q, v, yaw, sc)
+        np.testing.assert_array_equal(m.scored_positions(v, yaw), want)
+        info = m.step(a).info
+        np.testing.assert_array_equal(info["position"], want)
+        np.testing.assert_array_equal(info["violation"], viol)
+    assert viol[0] and move_uav(np.zeros(3), 0.0, 0.0, sc)[0].tolist() == [0.0, 0.0, 0.0]
 
 
 def test_moisac_core_imports_no_solver_and_solvers_touch_no_private_env_state():
