@@ -10,8 +10,9 @@ horizontal UPA has ``b(k) = a_Lx(k_x) kron a_Ly(k_y)``, element ``l = lx*Ly + ly
 
 `SlotEvaluator` is the fused evaluation of a slot's (R^U, G) from positions, W and theta that the
 environment (`moisac.mdp.BatchMDP.step`) runs, with the numbers of composing `channels`,
-`composite_channel`, `sum_rate` and `beampattern_gain` (to rounding); it holds its inputs batch last,
-the one exception to the layout above. `slot_objectives` applies it to any batch of slots
+`composite_channel`, `sum_rate` and `beampattern_gain` (to rounding): a compiled loop over the copies
+(`moisac.kernels`, numba), the same per-copy code in both. It holds its inputs batch last, the one
+exception to the layout above. `slot_objectives` applies it to any batch of slots
 (``python -m moisac.bench physics`` times the environment's step, both and a per-slot loop).
 """
 
