@@ -18,7 +18,8 @@ from torch import Tensor, nn
 
 from moisac.scenario import ConfigError, coerce  # one type checker for every config in the project
 
-__all__ = ["HParams", "hp_docs", "format_hp_help", "make_generators", "randn", "soft_update", "resolve_dtype"]
+__all__ = ["HParams", "hp_docs", "format_hp_help", "make_generators", "randn", "td_target", "soft_update", "SoftUpdate",
+           "resolve_dtype"]
 
 
 @dataclass(frozen=True)
@@ -208,8 +209,31 @@ def randn(gens: Sequence[torch.Generator], shape: tuple[int, ...], dtype, device
     return torch.stack([torch.randn(shape, generator=g, dtype=dtype, device=device) for g in gens])
 
 
+def td_target(r: Tensor, gamma: float | Tensor, d: Tensor, q_next: Tensor) -> Tensor:
+    """y = r + gamma (1 - d) q_next (Eq. 26); `gamma` a float, or a (K, B) tensor gamma^m of n-step batches.
+    With a float gamma it is one fused multiply-add after (1 - d)."""
+    if isinstance(gamma, Tensor):
+        return r + gamma * (1.0 - d) * q_next
+    return torch.addcmul(r, 1.0 - d, q_next, value=gamma)
+
+
 @torch.no_grad()
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """theta' <- tau theta + (1 - tau) theta' (Eq. 29)."""
     tp, sp = list(target.parameters()), list(source.parameters())
     torch._foreach_lerp_(tp, sp, tau)
+
+
+class SoftUpdate:
+    """`soft_update` of several (target, source) module pairs as one multi-tensor call, on parameter
+    lists gathered once (a module's parameters are updated in place, never replaced)."""
+
+    def __init__(self, *pairs: tuple[nn.Module, nn.Module]):
+        self.targets = [p for t, _ in pairs for p in t.parameters()]
+        self.sources = [p for _, s in pairs for p in s.parameters()]
+        if len(self.targets) != len(self.sources):
+            raise ValueError("a target and its source must have the same parameters")
+
+    @torch.no_grad()
+    def __call__(self, tau: float) -> None:
+        torch._foreach_lerp_(self.targets, self.sources, tau)

@@ -16,7 +16,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-__all__ = ["betas", "Schedule", "StackedSchedule", "reverse_chain"]
+__all__ = ["betas", "Schedule", "StackedSchedule", "reverse_chain", "reverse_chain_raw"]
 
 
 def betas(kind: str, G: int, *, c1: float = 0.1, c2: float = 10.0, linear_start: float = 1e-4,
@@ -53,7 +53,17 @@ class Schedule:
         # The chain runs at every action and update: its per-step scalars are computed once, as floats.
         object.__setattr__(sched, "_step", [sched._step_coefficients(g) for g in range(1, G + 1)])
         object.__setattr__(sched, "_post", [sched._posterior_coefficients(g) for g in range(1, G + 1)])
+        object.__setattr__(sched, "_scales", {})
         return sched
+
+    def noise_scales(self, dtype, device, ndim: int) -> Tensor:
+        """sqrt(beta~_g) of the steps g = G..2 that add noise, as a (G - 1, 1, ..., 1) tensor of ``ndim``
+        dimensions (to scale ``noise[1:]`` of `reverse_chain` in one multiplication); cached."""
+        key = (dtype, torch.device(device), ndim)
+        if key not in self._scales:
+            vals = [self.step_coefficients(g)[2] for g in range(self.G, 1, -1)]
+            self._scales[key] = torch.tensor(vals, dtype=dtype, device=device).view((-1,) + (1,) * (ndim - 1))
+        return self._scales[key]
 
     @property
     def G(self) -> int:
@@ -95,12 +105,22 @@ class StackedSchedule:
                       for g in range(1, self.G + 1)]
         self._post = [tuple(col(c) for c in zip(*[s.posterior_coefficients(g) for s in schedules]))
                       for g in range(1, self.G + 1)]
+        self._scales: dict = {}
 
     def step_coefficients(self, g: int):
         return self._step[g - 1]
 
     def posterior_coefficients(self, g: int):
         return self._post[g - 1]
+
+    def noise_scales(self, dtype, device, ndim: int) -> Tensor:
+        """sqrt(beta~_g) of the steps g = G..2, (G - 1, K, 1, ..., 1) (see `Schedule.noise_scales`)."""
+        key = (dtype, torch.device(device), ndim)
+        if key not in self._scales:
+            s = torch.stack([self.step_coefficients(g)[2] for g in range(self.G, 1, -1)])  # (G - 1, K, 1, 1)
+            s = s.to(dtype=dtype, device=device)
+            self._scales[key] = s.view(s.shape[:2] + (1,) * (ndim - 2))
+        return self._scales[key]
 
 
 def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, noise: Tensor,
@@ -119,21 +139,45 @@ def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, nois
     unclipped (with ``clip_denoised`` the last step's output is that estimate, since c_xg = 0 at g = 1),
     for an action head that bounds x_0 itself (`nets.ActionHead` "structured").
     """
+    x = reverse_chain_raw(eps, schedule, noise, clip_denoised, squash, clip_last)
+    return (x.clamp(-1.0, 1.0), x) if return_raw else x.clamp(-1.0, 1.0)
+
+
+def reverse_chain_raw(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, noise: Tensor,
+                      clip_denoised: bool = False, squash: bool = True, clip_last: bool = True) -> Tensor:
+    """`reverse_chain`'s x_0 before the final clip.
+
+    The arithmetic of Eqs. 37-39 and 41 in few tensor operations: each y + a x one fused operation and
+    every step's noise term sqrt(beta~_g) z one multiplication for the whole chain. At g = 1 the
+    coefficient of x_g in Eq. 37 is 0 (abar_0 = 1), and the term is left out."""
     G = schedule.G
     x = noise[0]
+    zs = (noise[1:] * schedule.noise_scales(noise.dtype, noise.device, noise.dim())).unbind(0) if G > 1 else ()
     for j, g in enumerate(range(G, 0, -1)):
         e = eps(x, g)
         if squash:
             e = torch.tanh(e)
         if clip_denoised:
             c_x0, c_xg, sqrt_abar, sqrt_1m_abar = schedule.posterior_coefficients(g)
-            x0 = (x - sqrt_1m_abar * e) / sqrt_abar  # Eq. 38, clipped
+            x0 = _axpy(x, e, sqrt_1m_abar, -1.0) / sqrt_abar  # Eq. 38
             if g > 1 or clip_last:
-                x0 = x0.clamp(-1.0, 1.0)
-            x = c_x0 * x0 + c_xg * x  # Eq. 37
+                x0 = x0.clamp(-1.0, 1.0)  # clipped
+            # Eq. 37 (+ the noise): c_x0 x0 + c_xg x + sqrt(beta~_g) z
+            if g > 1:
+                x = _axpy(_axpy(zs[j], x, c_xg), x0, c_x0)
+            elif isinstance(c_xg, Tensor) or c_xg != 0.0:
+                x = _axpy(x * c_xg, x0, c_x0)
+            else:
+                x = x0 * c_x0
         else:
             inv_sqrt_alpha, c_eps, _ = schedule.step_coefficients(g)
-            x = inv_sqrt_alpha * (x - c_eps * e)  # Eq. 39
-        if g > 1:
-            x = x + schedule.step_coefficients(g)[2] * noise[j + 1]
-    return (x.clamp(-1.0, 1.0), x) if return_raw else x.clamp(-1.0, 1.0)
+            d = _axpy(x, e, c_eps, -1.0)  # Eq. 39: (x - c_eps e) / sqrt(alpha) (+ the noise)
+            x = _axpy(zs[j], d, inv_sqrt_alpha) if g > 1 else d * inv_sqrt_alpha
+    return x
+
+
+def _axpy(y: Tensor, x: Tensor, a, sign: float = 1.0) -> Tensor:
+    """y + sign a x, one fused operation: `a` a Python number (`Schedule`) or a tensor (`StackedSchedule`)."""
+    if isinstance(a, Tensor):
+        return torch.addcmul(y, a, x, value=sign)
+    return torch.add(y, x, alpha=sign * a)

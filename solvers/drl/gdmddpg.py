@@ -24,8 +24,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from .common import HParams, make_generators, randn, soft_update
-from .diffusion import Schedule, StackedSchedule, reverse_chain
+from .common import HParams, SoftUpdate, make_generators, randn, td_target
+from .diffusion import Schedule, StackedSchedule, reverse_chain_raw
 from .nets import ActionHead, Denoiser, MLPActor, make_critic
 from .optim import BatchedAdam
 
@@ -47,13 +47,14 @@ class DiffusionActor(torch.nn.Module):
         self.clip_denoised = hp.clip_denoised
         self.squash = hp.eps_squash == "tanh"
         self.head = ActionHead(hp.actor_out, "clip", layout)
+        self.steps = tuple(range(self.schedule.G, 0, -1))  # the chain's step indices g = G..1
 
     def forward(self, s: Tensor, noise: Tensor, return_raw: bool = False) -> Tensor:
         """s (K, B, S); noise (K, G, B, A) -> a (K, B, A) (and x_0 before the action head, if asked)."""
         # A structured head bounds x_0 itself, so the last step's x_0 estimate is left unclipped.
-        _, x0 = reverse_chain(lambda x, g: self.denoiser(x, g, s), self.schedule, noise.transpose(0, 1),
-                              clip_denoised=self.clip_denoised, squash=self.squash, return_raw=True,
-                              clip_last=self.head.kind == "box")
+        eps = self.denoiser.bind(s, self.steps)  # = lambda x, g: self.denoiser(x, g, s)
+        x0 = reverse_chain_raw(eps, self.schedule, noise.transpose(0, 1), clip_denoised=self.clip_denoised,
+                               squash=self.squash, clip_last=self.head.kind == "box")
         a = self.head(x0)
         return (a, x0) if return_raw else a
 
@@ -81,10 +82,12 @@ class GDMDDPG:
         self.critic.to(self.device)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
+        self.soft_update = SoftUpdate((self.critic_t, self.critic), (self.actor_t, self.actor))  # Eq. 29
         lrs = lrs or [(hp.actor_lr, hp.critic_lr)] * self.K
         self.actor_opt = BatchedAdam(self.actor.parameters(), [a for a, _ in lrs])
         self.critic_opt = BatchedAdam(self.critic.parameters(), [c for _, c in lrs])
         self.gens = make_generators([s + 104729 for s in seeds], self.device)  # acting and training noise
+        self._ones = torch.ones(self.K, dtype=dtype, device=self.device)  # d sum_k L_k / d L_k
         # Per-entry sigma of the noise perturbation: hp.beam_noise_scale on the beam entries (all but the last 2).
         self.noise_sigma = torch.full((act_dim,), hp.noise_sigma, dtype=dtype, device=self.device)
         if layout is not None and hp.beam_noise_scale != 1.0:
@@ -123,16 +126,16 @@ class GDMDDPG:
             q_next = self.critic_t(s2, self._policy(self.actor_t, s2))
         if self.split:
             r_beam = batch.rew_beam
-            y = (r - r_beam) + gamma * (1.0 - d) * q_next
+            y = td_target(r - r_beam, gamma, d, q_next)
             rb, c = self.critic.parts(s, a)
             td = rb + c - (y + r_beam)  # the TD error of the total Q (PER priorities)
             critic_loss = (w * ((rb - r_beam).pow(2) + (c - y).pow(2))).mean(-1)
         else:
-            y = r + gamma * (1.0 - d) * q_next
+            y = td_target(r, gamma, d, q_next)
             td = self.critic(s, a) - y
             critic_loss = (w * td.pow(2)).mean(-1)
         self.critic_opt.zero_grad()
-        critic_loss.sum().backward()
+        critic_loss.backward(self._ones)  # = critic_loss.sum().backward(): every agent's own loss
         self.critic_opt.step()
 
         a_pi, u = self._policy(self.actor, s, return_raw=True)
@@ -140,11 +143,10 @@ class GDMDDPG:
         if self.hp.action_l2 > 0:
             actor_loss = actor_loss + self.hp.action_l2 * self.actor.head.penalty(u)
         self.actor_opt.zero_grad()
-        actor_loss.sum().backward(inputs=self.actor_opt.params)
+        actor_loss.backward(self._ones, inputs=self.actor_opt.params)
         self.actor_opt.step()
 
-        soft_update(self.critic_t, self.critic, self.hp.tau)
-        soft_update(self.actor_t, self.actor, self.hp.tau)
+        self.soft_update(self.hp.tau)  # critic_t and actor_t
         return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td.detach().abs()}
 
     # -- checkpoints ------------------------------------------------------------------------------

@@ -13,8 +13,8 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["BatchedLinear", "BatchedMLP", "sinusoidal_embedding", "Denoiser", "MLPActor", "Critic", "GaussianActor",
-           "ActionFeatures", "ActionHead", "SplitCritic", "make_critic"]
+__all__ = ["BatchedLinear", "BatchedMLP", "batched_mlp", "sinusoidal_embedding", "Denoiser", "BoundDenoiser",
+           "MLPActor", "Critic", "GaussianActor", "ActionFeatures", "ActionHead", "SplitCritic", "make_critic"]
 
 
 class BatchedLinear(nn.Module):
@@ -48,14 +48,28 @@ class BatchedMLP(nn.Module):
         self.layers = nn.ModuleList(BatchedLinear(K, a, b, generators, dtype) for a, b in zip(sizes[:-1], sizes[1:]))
         self.layer_norm = layer_norm
 
+    def params(self) -> list[Tensor]:
+        """[b_1, W_1, b_2, W_2, ...], the layers' parameters in the order `batched_mlp` takes them
+        (read from the layers' parameter dicts: this runs at every forward pass)."""
+        return [t for layer in self.layers._modules.values()
+                for t in (layer._parameters["bias"], layer._parameters["weight"])]
+
     def forward(self, x: Tensor) -> Tensor:
-        for i, layer in enumerate(self.layers):
-            x = layer(x)
-            if i < len(self.layers) - 1:
-                if self.layer_norm:
-                    x = nn.functional.layer_norm(x, x.shape[-1:])
-                x = torch.relu(x)
-        return x
+        return batched_mlp(x, self.params(), self.layer_norm)
+
+
+def batched_mlp(x: Tensor, params: Sequence[Tensor], layer_norm: bool = False) -> Tensor:
+    """The forward pass of `BatchedMLP`: layers h = baddbmm(b, h, W) for params [b_1, W_1, b_2, W_2, ...],
+    ReLU (after a LayerNorm, with ``layer_norm``) between them. A bias may be any tensor that
+    broadcasts to the layer's output (K, B, out)."""
+    n = len(params) // 2
+    for i in range(n):
+        x = torch.baddbmm(params[2 * i], x, params[2 * i + 1])
+        if i < n - 1:
+            if layer_norm:
+                x = nn.functional.layer_norm(x, x.shape[-1:])
+            x = torch.relu(x)
+    return x
 
 
 def sinusoidal_embedding(g: Tensor, dim: int) -> Tensor:
@@ -88,6 +102,51 @@ class Denoiser(nn.Module):
             self._emb[key] = sinusoidal_embedding(torch.full((K, 1), float(g), dtype=x.dtype, device=x.device), self.t_dim)
         t = self.time_mlp(self._emb[key]).expand(K, B, -1)
         return self.mid(torch.cat([x, t, s], dim=-1))
+
+    def bind(self, s: Tensor, steps: Sequence[int]) -> "BoundDenoiser":
+        """eps(x, g) = forward(x, g, s) for the steps g in `steps`, with what does not change along a
+        reverse chain computed once: the time MLP of all the steps (one batched call) and the parts of
+        the first layer that see t and s. The first layer's weight is split by rows as its input
+        [x, t, s] is: [x, t, s] W + b = x W_x + (t W_t + s W_s + b). The same function as `forward`,
+        to floating-point rounding, in fewer and smaller operations."""
+        K, B, S = s.shape
+        steps = tuple(steps)
+        key = (steps, s.dtype, s.device)
+        emb = self._emb.get(key)
+        if emb is None:  # (K, len(steps), t_dim), constant
+            emb = self._emb[key] = torch.cat(
+                [sinusoidal_embedding(torch.full((K, 1), float(g), dtype=s.dtype, device=s.device), self.t_dim)
+                 for g in steps], dim=1)
+        t = batched_mlp(emb, self.time_mlp.params())  # (K, G, 8): the time MLP of every step
+        p = self.mid.params()
+        b1, w1 = p[0], p[1]
+        w_x, w_t, w_s = w1.split([w1.shape[1] - t.shape[-1] - S, t.shape[-1], S], dim=1)
+        # (K, G, B, H): s W_s + b + t_g W_t of every step g, one per step (unbind: one node in autograd)
+        h = (torch.baddbmm(b1, s, w_s).unsqueeze(1) + torch.bmm(t, w_t).unsqueeze(2)).unbind(1)
+        return BoundDenoiser(dict(zip(steps, h)), w_x, p[2:], self.mid.layer_norm)
+
+
+class BoundDenoiser:
+    """`Denoiser.bind`: eps(x, g) with the state, and each step's part of the first layer, fixed."""
+
+    __slots__ = ("h", "w_x", "hidden", "last", "layer_norm")
+
+    def __init__(self, h: dict, w_x: Tensor, rest: Sequence[Tensor], layer_norm: bool):
+        self.h, self.w_x, self.layer_norm = h, w_x, layer_norm
+        self.hidden = [(rest[i], rest[i + 1]) for i in range(0, len(rest) - 2, 2)]  # (b, W) of the middle layers
+        self.last = (rest[-2], rest[-1])
+
+    def _act(self, y: Tensor) -> Tensor:
+        if self.layer_norm:
+            y = nn.functional.layer_norm(y, y.shape[-1:])
+        return torch.relu(y)
+
+    def __call__(self, x: Tensor, g: int) -> Tensor:
+        y = torch.baddbmm(self.h[g], x, self.w_x)
+        for b, w in self.hidden:
+            y = torch.baddbmm(b, self._act(y), w)
+        b, w = self.last
+        return torch.baddbmm(b, self._act(y), w)
 
 
 class ActionHead:

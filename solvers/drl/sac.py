@@ -16,7 +16,7 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from .common import HParams, make_generators, randn, soft_update
+from .common import HParams, SoftUpdate, make_generators, randn, td_target
 from .nets import GaussianActor, make_critic
 from .optim import BatchedAdam
 
@@ -40,6 +40,7 @@ class SAC:
         self.split = hasattr(self.q1, "parts")
         self.q1_t = copy.deepcopy(self.q1).requires_grad_(False)
         self.q2_t = copy.deepcopy(self.q2).requires_grad_(False)
+        self.soft_update = SoftUpdate((self.q1_t, self.q1), (self.q2_t, self.q2))
         self.log_alpha = torch.nn.Parameter(torch.full((self.K,), float(torch.log(torch.tensor(hp.sac_init_alpha))),
                                                        dtype=dtype, device=self.device))
         self.target_entropy = -float(act_dim)
@@ -48,6 +49,7 @@ class SAC:
         self.critic_opt = BatchedAdam([*self.q1.parameters(), *self.q2.parameters()], [c for _, c in lrs])
         self.alpha_opt = BatchedAdam([self.log_alpha], [hp.alpha_lr] * self.K)
         self.gens = make_generators([s + 104729 for s in seeds], self.device)
+        self._ones = torch.ones(self.K, dtype=dtype, device=self.device)  # d sum_k L_k / d L_k
 
     def _xi(self, B: int, gens=None) -> Tensor:
         return randn(gens or self.gens, (B, self.act_dim), self.dtype, self.device)
@@ -71,33 +73,33 @@ class SAC:
             q_next = torch.minimum(self.q1_t(s2, a2), self.q2_t(s2, a2)) - alpha * logp2
         if self.split:  # nets.SplitCritic: the beam head regresses on r_beam, the flight head does TD
             r_beam = batch.rew_beam
-            y = (r - r_beam) + gamma * (1.0 - d) * q_next
+            y = td_target(r - r_beam, gamma, d, q_next)
             (rb1, c1), (rb2, c2) = self.q1.parts(s, a), self.q2.parts(s, a)
             td1, td2 = rb1 + c1 - (y + r_beam), rb2 + c2 - (y + r_beam)
             critic_loss = ((w * ((rb1 - r_beam).pow(2) + (c1 - y).pow(2))).mean(-1)
                            + (w * ((rb2 - r_beam).pow(2) + (c2 - y).pow(2))).mean(-1))
         else:
-            y = r + gamma * (1.0 - d) * q_next
+            y = td_target(r, gamma, d, q_next)
             td1, td2 = self.q1(s, a) - y, self.q2(s, a) - y
             critic_loss = (w * td1.pow(2)).mean(-1) + (w * td2.pow(2)).mean(-1)
         self.critic_opt.zero_grad()
-        critic_loss.sum().backward()
+        critic_loss.backward(self._ones)  # = critic_loss.sum().backward(): every agent's own loss
         self.critic_opt.step()
 
         a_pi, logp = self.actor(s, self._xi(B))
         q_pi = torch.minimum(self.q1(s, a_pi), self.q2(s, a_pi))
         actor_loss = (alpha * logp - q_pi).mean(-1)
         self.actor_opt.zero_grad()
-        actor_loss.sum().backward(inputs=self.actor_opt.params)
+        actor_loss.backward(self._ones, inputs=self.actor_opt.params)
         self.actor_opt.step()
 
-        alpha_loss = -(self.log_alpha[:, None] * (logp.detach() + self.target_entropy)).mean(-1)
+        # L_alpha = -mean_b log_alpha (log pi + target_entropy) is linear in log_alpha: its gradient,
+        # -mean_b (log pi + target_entropy), is set directly (what backward() would give, to rounding).
         self.alpha_opt.zero_grad()
-        alpha_loss.sum().backward()
+        self.log_alpha.grad = -(logp.detach() + self.target_entropy).mean(-1)
         self.alpha_opt.step()
 
-        soft_update(self.q1_t, self.q1, self.hp.tau)
-        soft_update(self.q2_t, self.q2, self.hp.tau)
+        self.soft_update(self.hp.tau)  # q1_t and q2_t
         td = 0.5 * (td1.detach().abs() + td2.detach().abs())
         return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td,
                 "alpha": alpha[:, 0]}
