@@ -29,6 +29,8 @@ from moisac.atomic import KILL_ENV
 from moisac.cli import main
 from moisac.runner.cache import Cache
 
+from _killable import forkserver_context, run_cli
+
 TINY_HP = 'hp = { hidden = 8, learning_starts = 4, batch_size = 4, buffer_size = 200, f_min = 4, diffusion_steps = 2 }'
 # 8 runs: ddpg (one agent per job: 4 jobs) and sensing-optimal (1 job), 2 seeds x 2 sweep points
 STUDY = f"""
@@ -67,32 +69,9 @@ def summary(text: str) -> dict[str, int]:
     return {k: int(v or 0) for k, v in zip(keys, m.groups())}
 
 
-def _child(argv: list[str], kill_at: str | None, log: str) -> None:
-    if kill_at:
-        os.environ[KILL_ENV] = kill_at
-    else:
-        os.environ.pop(KILL_ENV, None)
-    os.environ["OMP_NUM_THREADS"] = "1"
-    import torch
-
-    torch.set_num_threads(1)
-    with open(log, "w") as f:
-        os.dup2(f.fileno(), 1)
-        os.dup2(f.fileno(), 2)
-    from moisac.cli import main as cli_main
-
-    code = cli_main(argv)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
 @pytest.fixture(scope="module")
 def forkserver():
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["torch", "moisac.cli", "solvers.api", "solvers.drl.train", "solvers.convex",
-                                "moisac.runner.study", "moisac.runner.results", "test_reliability_runner"])
-    return ctx
+    return forkserver_context()
 
 
 def study_file(tmp_path: Path) -> Path:
@@ -103,13 +82,8 @@ def study_file(tmp_path: Path) -> Path:
 
 def run(ctx, argv: list[str], log: Path, kill_at: str | None = None) -> tuple[int, str]:
     """`moisac ARGV` in a forked child: (exit code, -9 if killed; its output)."""
-    p = ctx.Process(target=_child, args=(argv, kill_at, str(log)))
-    p.start()
-    p.join(300)
-    if p.is_alive():
-        p.kill()
-        pytest.fail(f"{argv} {kill_at}: hung")
-    return p.exitcode, log.read_text()
+    code = run_cli(ctx, argv, log, kill_at)
+    return code, log.read_text()
 
 
 def table(ctx, f: Path, cache: Path, tmp: Path) -> str:

@@ -10,7 +10,6 @@ files must equal its files too.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import signal
 import subprocess
@@ -22,6 +21,8 @@ import torch
 
 from moisac import atomic
 from moisac.atomic import KILL_ENV, StorageError, atomic_write, clean_orphans
+
+from _killable import forkserver_context, run_cli
 
 TINY = ["--episodes", "4", "--seeds", "2", "--set", "horizon.slots=5", "--eval-every", "2",
         "--checkpoint-every", "2", "--quiet"]
@@ -51,45 +52,18 @@ KILLS = [
 ]
 
 
-def _child(argv: list[str], kill_at: str | None, log: str) -> None:
-    if kill_at:
-        os.environ[KILL_ENV] = kill_at
-    else:
-        os.environ.pop(KILL_ENV, None)
-    os.environ["OMP_NUM_THREADS"] = "1"
-    torch.set_num_threads(1)
-    with open(log, "w") as f:
-        os.dup2(f.fileno(), 1)
-        os.dup2(f.fileno(), 2)
-    from moisac.cli import main
-
-    code = main(argv)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
 @pytest.fixture(scope="module")
 def forkserver():
-    ctx = mp.get_context("forkserver")
-    # everything a run imports, so that a child only forks (evaluation's bounds import cvxpy and scipy)
-    ctx.set_forkserver_preload(["torch", "moisac.cli", "solvers.api", "solvers.drl.train", "solvers.drl.gdmddpg",
-                                "solvers.convex", "test_reliability_train"])
-    return ctx
+    return forkserver_context()
 
 
 def run(ctx, algo: str, out: Path, kill_at: str | None = None) -> int:
     """`moisac train` of `algo` into `out` in a child; its exit code (-9: killed by SIGKILL)."""
     log = str(out) + f".{(kill_at or 'run').replace(':', '_')}.log"
-    p = ctx.Process(target=_child, args=(ARGS[algo] + ["--out", str(out)], kill_at, log))
-    p.start()
-    p.join(120)
-    if p.is_alive():
-        p.kill()
-        pytest.fail(f"{algo} {kill_at}: hung")
-    if p.exitcode not in (0, -signal.SIGKILL):
-        pytest.fail(f"{algo} {kill_at}: exit {p.exitcode}\n{Path(log).read_text()}")
-    return p.exitcode
+    code = run_cli(ctx, ARGS[algo] + ["--out", str(out)], log, kill_at, timeout=120)
+    if code not in (0, -signal.SIGKILL):
+        pytest.fail(f"{algo} {kill_at}: exit {code}\n{Path(log).read_text()}")
+    return code
 
 
 @pytest.fixture(scope="module")
