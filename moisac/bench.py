@@ -13,8 +13,8 @@ against random and ao-hover with LoS knowledge; `solvers.drl.learn_bench`),
   evaluation, reward, observation), with K = 1 and with many copies (``--copies``, default 256, the
   vector environment's setting: generators drawing ahead), side by side with the physics it runs at
   the paper's sizes (M = 4, N = 3, L = 16, ``Scenario()``, T = 100): the fused batched evaluation
-  ``slot_objectives`` (`physics.SlotEvaluator`, whose compiled per-copy loop `kernels._slot` the step
-  runs too) on a big batch, the batched
+  ``slot_objectives`` (`physics.SlotEvaluator`, whose compiled loop over blocks of copies `kernels._slots`
+  the step runs too) on a big batch, the batched
   composition of the public functions ``channels`` (with its random NLoS draw) + ``composite_channel``
   + ``sum_rate`` + ``beampattern_gain``, and a per-slot Python loop over the public functions (the
   baseline), for random UAV positions, full-power W and phases. It first checks that they give the same

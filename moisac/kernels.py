@@ -1,10 +1,12 @@
-"""Compiled loops (numba) behind `physics.SlotEvaluator` and `mdp.BatchMDP.step`: one slot of one copy
-at a time, so a copy's numbers depend on its own inputs only, bit for bit, whatever the batch.
+"""Compiled loops (numba) behind `physics.SlotEvaluator` and `mdp.BatchMDP.step`: one slot of a block of
+copies at a time, the copies in the innermost loops (vectorised across copies), every copy through the
+same operations in the same order, so a copy's numbers depend on its own inputs only, bit for bit,
+whatever the batch.
 
 Arrays are batch last, as the evaluator holds them (``(..., Bp)``, copy ``b`` in the last index).
 Nothing here knows a scenario, a solver or the MDP's state: arrays in, arrays out. The equations are
 those of `physics` (Eqs. 1-14, 16) and `mdp` (Eqs. 15, 24); `physics.SlotEvaluator` explains the
-factorisation of the IRS path that `_slot` uses (H_br is rank one, so the IRS sums are UPA sums).
+factorisation of the IRS path that `_slots` uses (H_br is rank one, so the IRS sums are UPA sums).
 
 Compiled on first use and cached on disk (``cache=True``, numba's cache directory); ``NUMBA_DISABLE_JIT=1``
 runs the same code as plain Python (slow, for debugging).
@@ -36,95 +38,173 @@ _C1, _S2 = -_H ** 2 / 2, -_H ** 3 / 6
 _SQRT_HALF = math.sqrt(0.5)  # CN(0, 1) = (x + j y) / sqrt(2)
 
 
+_TAB_F = _TAB.view(np.float64).copy()  # cos, sin of entry i at 2i, 2i + 1 (one cache line)
+_NB = 64  # copies per block of `_slots` (its scratch stays in the L1/L2 cache)
+
+
 @_jit
 def _cis(x):
-    """exp(j x) by the table above, for finite x with |x| < 2^52 / NT (NaN gives NaN)."""
+    """exp(j x) by the table above, for finite x with |x| < 2^52 / NT (NaN gives NaN): (cos x, sin x)."""
     u = x * _TURN
     m = np.rint(u)
     r = u - m
     z = r * r
-    e = _TAB[np.int64(m) & (_NT - 1)]
-    return e * complex(z * _C1 + 1.0, (z * _S2 + _H) * r)
+    i = 2 * (np.int64(m) & (_NT - 1))
+    er, ei = _TAB_F[i], _TAB_F[i + 1]
+    cr, ci = z * _C1 + 1.0, (z * _S2 + _H) * r
+    return er * cr - ei * ci, er * ci + ei * cr
 
 
 @_jit
-def _slot(b, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, wp, use_nlos, nlos, los, f, noise,
-          ph, Z, V, R):
-    """(R^U, G) of copy b (`physics.SlotEvaluator`, whose inputs these are; ``wp`` the scale of W's
-    power). ``ph (2T+1,)``, ``Z (max(Lx, Ly, M, 2), 2T+1)``, ``V (L,)``, ``R (T, M)`` complex: scratch."""
+def _slots(b0, nb, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power, use_w_power, use_nlos, nlos,
+           los, f, noise, rate_out, G_out):
+    """(R^U, G) of copies b0..b0+nb-1 (`physics.SlotEvaluator`, whose inputs these are) into ``rate_out`` and
+    ``G_out`` at the same indices; ``w_power[b]`` scales W's power when ``use_w_power``.
+
+    Every loop runs over the copies innermost (the arrays are batch last; unsigned indices, complex
+    arrays read through float views, so the compiler vectorises across copies), and each copy goes
+    through the same floating-point operations in the same order: complex a * b = (a.re b.re - a.im b.im,
+    a.re b.im + a.im b.re), a real x taken as x + 0j, sums from 0. A copy's numbers therefore do not
+    depend on the batch or the block."""
     T = targets.shape[0]
     N = T - 1
     M = W.shape[0]
-    # Geometry: BS -> IRS, then IRS -> user t / target; pi k_x, pi k_y of each (Eqs. 2, 4, 14).
-    dx0 = q_r[0, b] - q_b[0, b]
-    dy0 = q_r[1, b] - q_b[1, b]
-    dz0 = q_r[2, b] - q_b[2, b]
-    d2_0 = dx0 * dx0 + dy0 * dy0 + dz0 * dz0
-    ip0 = math.pi / math.sqrt(d2_0)
-    kx0, ky0 = dx0 * ip0, dy0 * ip0
-    amp0 = d2_0 ** expo[0, b]  # d_br^(-iota_br/2)
+    L = Lx * Ly
+    P = 2 * T + 1
+    Lm = max(Lx, Ly, M, 2)
+    u0 = np.uint64(b0)
+    J = np.uint64(nb)
+    one = np.uint64(1)
+    Wf, losf, nlosf = W.view(np.float64), los.view(np.float64), nlos.view(np.float64)  # re at 2b, im at 2b + 1
+    ph = np.empty((P, nb))
+    Zr, Zi = np.empty((Lm, P, nb)), np.empty((Lm, P, nb))
+    Vr, Vi = np.empty((L, nb)), np.empty((L, nb))
+    Rr, Ri = np.empty((T, M, nb)), np.empty((T, M, nb))
+    d2 = np.empty((T + 1, nb))
+    amp = np.empty((T + 1, nb))
+    Sr, Si = np.empty(nb), np.empty(nb)
+    ar, ai = np.empty(nb), np.empty(nb)
+    yr, yi = np.empty(nb), np.empty(nb)
+    # Geometry: BS -> IRS (row T of d2, ph[2T] = pi k_x), then IRS -> user t / target; pi k_x, pi k_y of
+    # each (Eqs. 2, 4, 14); Sr, Si hold pi k_x, pi k_y of the BS -> IRS direction.
+    for j in range(J):
+        b = u0 + j
+        dx0 = q_r[0, b] - q_b[0, b]
+        dy0 = q_r[1, b] - q_b[1, b]
+        dz0 = q_r[2, b] - q_b[2, b]
+        d2_0 = dx0 * dx0 + dy0 * dy0 + dz0 * dz0
+        ip0 = math.pi / math.sqrt(d2_0)
+        Sr[j], Si[j] = dx0 * ip0, dy0 * ip0
+        d2[T, j] = d2_0
+        ph[2 * T, j] = dx0 * ip0
     for t in range(T):
-        dx = targets[t, 0, b] - q_r[0, b]
-        dy = targets[t, 1, b] - q_r[1, b]
-        dz = targets[t, 2, b] - q_r[2, b]
-        d2 = dx * dx + dy * dy + dz * dz
-        ip = math.pi / math.sqrt(d2)
-        ph[2 * t] = dx * ip + kx0
-        ph[2 * t + 1] = dy * ip + ky0
-        if t < N:
-            R[t, 0] = d2 ** expo[1 + t, b]  # d_ru_t^(-iota_ru/2), kept in R[t, 0] until used
-    ph[2 * T] = kx0
-    # Powers z^0..z^(Lp-1) of the 2T + 1 phasors: the UPA's x and y steps for each t, conj(alpha_b).
-    for j in range(2 * T + 1):
-        z = _cis(ph[j])
-        Z[0, j] = 1.0
-        Z[1, j] = z
-        for m in range(2, Z.shape[0]):
-            Z[m, j] = Z[m - 1, j] * z
-    for l in range(Lx * Ly):
-        V[l] = _cis(theta[l, b])  # e^{j theta_l}
-    # S_t = sum_ly zy_t^ly sum_lx zx_t^lx e^{j theta[lx Ly + ly]} (Eqs. 7, 14).
-    sb = sqrt_L0[b] * amp0  # sqrt(beta_br)
-    lb = L0[b] * amp0
+        for j in range(J):
+            b = u0 + j
+            dx = targets[t, 0, b] - q_r[0, b]
+            dy = targets[t, 1, b] - q_r[1, b]
+            dz = targets[t, 2, b] - q_r[2, b]
+            d = dx * dx + dy * dy + dz * dz
+            ip = math.pi / math.sqrt(d)
+            ph[2 * t, j] = dx * ip + Sr[j]
+            ph[2 * t + 1, j] = dy * ip + Si[j]
+            d2[t, j] = d
+    # Amplitudes: d_br^(-iota_br/2) into amp[T], d_ru_t^(-iota_ru/2) into amp[t].
+    for j in range(J):
+        amp[T, j] = d2[T, j] ** expo[0, u0 + j]
+    for t in range(N):
+        for j in range(J):
+            amp[t, j] = d2[t, j] ** expo[1 + t, u0 + j]
+    # Powers z^0..z^(Lm-1) of the 2T + 1 phasors: the UPA's x and y steps for each t, conj(alpha_b).
+    for p in range(P):
+        for j in range(J):
+            zr, zi = _cis(ph[p, j])
+            Zr[0, p, j], Zi[0, p, j] = 1.0, 0.0
+            Zr[1, p, j], Zi[1, p, j] = zr, zi
+        for m in range(2, Lm):
+            for j in range(J):
+                a, c = Zr[m - 1, p, j], Zi[m - 1, p, j]
+                zr, zi = Zr[1, p, j], Zi[1, p, j]
+                Zr[m, p, j] = a * zr - c * zi
+                Zi[m, p, j] = a * zi + c * zr
+    for l in range(L):
+        for j in range(J):
+            Vr[l, j], Vi[l, j] = _cis(theta[l, u0 + j])  # e^{j theta_l}
+    # S_t = sum_ly zy_t^ly sum_lx zx_t^lx e^{j theta[lx Ly + ly]} (Eqs. 7, 14), each sum from 0j.
     for t in range(T):
-        S = 0j
+        for j in range(J):
+            Sr[j], Si[j] = 0.0, 0.0
         for ly in range(Ly):
-            acc = 0j
+            for j in range(J):
+                ar[j], ai[j] = 0.0, 0.0
             for lx in range(Lx):
-                acc += Z[lx, 2 * t] * V[lx * Ly + ly]
-            S += acc * Z[ly, 2 * t + 1]
+                l = lx * Ly + ly
+                for j in range(J):
+                    zr, zi, vr, vi = Zr[lx, 2 * t, j], Zi[lx, 2 * t, j], Vr[l, j], Vi[l, j]
+                    ar[j] = ar[j] + (zr * vr - zi * vi)
+                    ai[j] = ai[j] + (zr * vi + zi * vr)
+            for j in range(J):
+                zr, zi = Zr[ly, 2 * t + 1, j], Zi[ly, 2 * t + 1, j]
+                Sr[j] = Sr[j] + (ar[j] * zr - ai[j] * zi)
+                Si[j] = Si[j] + (ar[j] * zi + ai[j] * zr)
         if t < N:
-            aS = S * (R[t, 0].real * lb)  # sqrt(beta_br) s_t S_t
+            # h~_t = conj(h_bu) + aS conj(alpha_b) with aS = S_t (s_t sqrt(beta_br)) (Eq. 7);
+            # conj(h_bu) = los + conj(g_N) f (Eq. 1).
+            for j in range(J):
+                x = amp[t, j] * (L0[u0 + j] * amp[T, j])
+                ar[j] = Sr[j] * x - Si[j] * 0.0
+                ai[j] = Sr[j] * 0.0 + Si[j] * x
             for m in range(M):
-                h = los[t, m, b]
-                if use_nlos:
-                    h += nlos[t, m, b].conjugate() * f[t, b]
-                R[t, m] = h + aS * Z[m, 2 * T]  # h~_t (Eq. 7)
+                for j in range(J):
+                    k = np.uint64(2) * (u0 + j)
+                    hr, hi = losf[t, m, k], losf[t, m, k + one]
+                    if use_nlos:
+                        gr, gi, fb = nlosf[t, m, k], -nlosf[t, m, k + one], f[t, u0 + j]
+                        hr = hr + (gr * fb - gi * 0.0)
+                        hi = hi + (gr * 0.0 + gi * fb)
+                    zr, zi = Zr[m, 2 * T, j], Zi[m, 2 * T, j]
+                    Rr[t, m, j] = hr + (ar[j] * zr - ai[j] * zi)
+                    Ri[t, m, j] = hi + (ar[j] * zi + ai[j] * zr)
         else:
-            g = S * sb
+            # b^H Phi H_br = sqrt(beta_br) S_g conj(alpha_b) (Eq. 14).
+            for j in range(J):
+                sb = sqrt_L0[u0 + j] * amp[T, j]
+                ar[j] = Sr[j] * sb - Si[j] * 0.0
+                ai[j] = Sr[j] * 0.0 + Si[j] * sb
             for m in range(M):
-                R[t, m] = Z[m, 2 * T] * g  # sqrt(beta_br) S_g conj(alpha_b) (Eq. 14)
-    # |h~_n w_i|^2 and |b^H Phi H_br w_i|^2; SINR (Eq. 11), R^U (Eq. 10), G (Eq. 14).
-    rate = 0.0
-    for n in range(N):
-        sig = 0.0
-        tot = 0.0
+                for j in range(J):
+                    zr, zi = Zr[m, 2 * T, j], Zi[m, 2 * T, j]
+                    Rr[t, m, j] = zr * ar[j] - zi * ai[j]
+                    Ri[t, m, j] = zr * ai[j] + zi * ar[j]
+    # |h~_n w_i|^2 and |b^H Phi H_br w_i|^2; SINR (Eq. 11), R^U (Eq. 10), G (Eq. 14). Sr: the sum of
+    # powers, Si: the signal's, ar: R^U, ai: G.
+    for j in range(J):
+        ar[j] = 0.0
+    for n in range(T):
+        for j in range(J):
+            Sr[j], Si[j] = 0.0, 0.0
         for i in range(N):
-            y = 0j
+            for j in range(J):
+                yr[j], yi[j] = 0.0, 0.0
             for m in range(M):
-                y += R[n, m] * W[m, i, b]
-            p = (y.real * y.real + y.imag * y.imag) * wp
-            tot += p
-            if i == n:
-                sig = p
-        rate += math.log2(sig / (tot - sig + noise[b]) + 1.0)
-    G = 0.0
-    for i in range(N):
-        y = 0j
-        for m in range(M):
-            y += R[N, m] * W[m, i, b]
-        G += (y.real * y.real + y.imag * y.imag) * wp
-    return rate, G
+                for j in range(J):
+                    k = np.uint64(2) * (u0 + j)
+                    wr, wi = Wf[m, i, k], Wf[m, i, k + one]
+                    hr, hi = Rr[n, m, j], Ri[n, m, j]
+                    yr[j] = yr[j] + (hr * wr - hi * wi)
+                    yi[j] = yi[j] + (hr * wi + hi * wr)
+            for j in range(J):
+                p = (yr[j] * yr[j] + yi[j] * yi[j]) * (w_power[u0 + j] if use_w_power else 1.0)
+                Sr[j] = Sr[j] + p
+                if i == n:
+                    Si[j] = p
+        if n < N:
+            for j in range(J):
+                yr[j] = Si[j] / (Sr[j] - Si[j] + noise[u0 + j]) + 1.0
+            for j in range(J):
+                ar[j] = ar[j] + math.log2(yr[j])
+    for j in range(J):
+        rate_out[u0 + j] = ar[j]
+        G_out[u0 + j] = Sr[j]
 
 
 @_jit
@@ -150,18 +230,12 @@ def move(qr, v, yaw, t_d, area, out):
 @_jit
 def evaluate(B, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power, use_w_power, use_nlos,
              nlos, los, f, noise):
-    """``(R^U (B,), G (B,))`` float64 of copies 0..B-1 (`physics.SlotEvaluator.__call__`)."""
-    T = targets.shape[0]
-    M = W.shape[0]
-    ph = np.empty(2 * T + 1)
-    Z = np.empty((max(Lx, Ly, M, 2), 2 * T + 1), dtype=np.complex128)
-    R = np.empty((T, M), dtype=np.complex128)
-    V = np.empty(Lx * Ly, dtype=np.complex128)
+    """``(R^U (B,), G (B,))`` float64 of copies 0..B-1 (`physics.SlotEvaluator.__call__`), in blocks of
+    `_NB` copies (`_slots`)."""
     rate, G = np.empty(B), np.empty(B)
-    for b in range(B):
-        wp = w_power[b] if use_w_power else 1.0
-        rate[b], G[b] = _slot(b, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, wp, use_nlos, nlos,
-                              los, f, noise, ph, Z, V, R)
+    for b0 in range(0, B, _NB):
+        _slots(b0, min(_NB, B - b0), Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power,
+               use_w_power, use_nlos, nlos, los, f, noise, rate, G)
     return rate, G
 
 
@@ -178,7 +252,8 @@ def direct_links(B, q_b, targets, L0, iota_bu, c_los, c_nlos, los, f):
             dz = targets[n, 2, b] - q_b[2, b]
             dist = math.sqrt(dx * dx + dy * dy + dz * dz)
             scale = math.sqrt(L0[b] / dist ** iota_bu[b])
-            z = _cis(math.pi * (dx / dist))
+            zr, zi = _cis(math.pi * (dx / dist))
+            z = complex(zr, zi)
             h = complex(scale * c_los[b], 0.0)
             for m in range(M):
                 los[n, m, b] = h
@@ -187,38 +262,53 @@ def direct_links(B, q_b, targets, L0, iota_bu, c_los, c_nlos, los, f):
 
 
 @_jit
-def _step_copies(k0, k1, a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weights, neg_penalty,
-                 gain_floor, e_min, e_max, normals, slot, Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta,
-                 ev_W, ev_power, nlos, los, f, noise, out):
-    """`mdp_step` for copies k0..k1-1."""
-    T = targets.shape[0]
+def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weights, neg_penalty, gain_floor,
+             e_min, e_max, normals, slot, Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power,
+             nlos, los, f, noise, out):
+    """One MDP slot of K copies (`mdp.BatchMDP.step`), the users' random walk already done.
+
+    Per copy k: g_N from ``normals[slot, k] (N, M, 2)`` into ``nlos``; clip ``a_in[k]`` to [-1, 1];
+    decode it (`mdp.decode_action`: W_raw into ``ev_W`` with its full-power scale P_max / ||W_raw||_F^2
+    into ``ev_power``, theta = pi (a + 1) into ``ev_theta``, v = (a + 1) V_max / 2, yaw = pi a); move the
+    UAV (Eq. 15, `_move`) in ``qr (3, K)``, clipped to ``area (2, K)``; score the slot at the UAV after
+    the move (``after_move[k]``) or before it (the position into ``ev_q``); P(v) from ``prop (8, K)``
+    (`physics._propulsion_constants`), E = P(v) t_d (Eq. 16), E' = (E_max - E)/(E_max - E_min); the
+    reward (Eq. 24) ``sum_i weights_i v_i + neg_penalty * violation`` with v = (R^U, 10 log10 max(G,
+    floor), E'). The other arrays are the `physics.SlotEvaluator`'s (`SlotEvaluator.args`).
+
+    ``out (K, 13)`` float64 receives per copy: the vector reward (R^U, G in dB, E'), the reward terms
+    (zeta_i eta_i v_i, then neg_penalty * violation), the reward, G, E, v, yaw and the violation (0 or 1).
+    """
+    K = a_in.shape[0]
     mn = M * N
-    ph = np.empty(2 * T + 1)
-    Z = np.empty((max(Lx, Ly, M, 2), 2 * T + 1), dtype=np.complex128)
-    R = np.empty((T, M), dtype=np.complex128)
-    V = np.empty(Lx * Ly, dtype=np.complex128)
-    for k in range(k0, k1):
-        # The slot's NLoS parts g_N = (x + j y) / sqrt(2) (as `physics.draw_nlos`).
-        for n in range(N):
-            for m in range(M):
-                nlos[n, m, k] = complex(normals[k, slot, n, m, 0] * _SQRT_HALF,
-                                        normals[k, slot, n, m, 1] * _SQRT_HALF)
-        # Decoding: clipped entries; W_raw and ||W_raw||_F^2; theta; v and yaw.
-        n2 = 0.0
+    # Loops over the copies innermost where they write batch-last arrays (a copy's operations, and
+    # their order, are those of one copy alone).
+    # The slot's NLoS parts g_N = (x + j y) / sqrt(2) (as `physics.draw_nlos`).
+    for n in range(N):
         for m in range(M):
-            for i in range(N):
+            for k in range(K):
+                nlos[n, m, k] = complex(normals[slot, k, n, m, 0] * _SQRT_HALF,
+                                        normals[slot, k, n, m, 1] * _SQRT_HALF)
+    # Decoding: clipped entries; W_raw and ||W_raw||_F^2 (summed over m, then i); theta; v and yaw.
+    n2 = np.zeros(K)
+    for m in range(M):
+        for i in range(N):
+            for k in range(K):
                 re = min(max(a_in[k, m * N + i], -1.0), 1.0)
                 im = min(max(a_in[k, mn + m * N + i], -1.0), 1.0)
                 ev_W[m, i, k] = complex(re, im)
-                n2 += re * re + im * im
-        if n2 == 0.0:  # a W_raw of zeros has no direction: equal power everywhere
+                n2[k] += re * re + im * im
+    for k in range(K):
+        if n2[k] == 0.0:  # a W_raw of zeros has no direction: equal power everywhere
             for m in range(M):
                 for i in range(N):
                     ev_W[m, i, k] = 1.0
-            n2 = float(mn)
-        ev_power[k] = p_max[k] / n2
-        for l in range(L):
+            n2[k] = float(mn)
+        ev_power[k] = p_max[k] / n2[k]
+    for l in range(L):
+        for k in range(K):
             ev_theta[l, k] = (min(max(a_in[k, 2 * mn + l], -1.0), 1.0) + 1.0) * math.pi
+    for k in range(K):
         v = 0.5 * (min(max(a_in[k, 2 * mn + L], -1.0), 1.0) + 1.0) * v_max[k]
         yaw = math.pi * min(max(a_in[k, 2 * mn + L + 1], -1.0), 1.0)
         # Eq. 15, clipped to the area; the scored position.
@@ -228,9 +318,15 @@ def _step_copies(k0, k1, a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move,
         qr[0, k], qr[1, k] = cx, cy
         if after_move[k]:
             ev_q[0, k], ev_q[1, k], ev_q[2, k] = qr[0, k], qr[1, k], qr[2, k]
-        # The slot's scores (Eqs. 10, 14), energy (Eq. 16) and reward (Eq. 24).
-        rate, G = _slot(k, Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power[k], True, nlos,
-                        los, f, noise, ph, Z, V, R)
+        out[k, 10], out[k, 11], out[k, 12] = v, yaw, violation
+    # The slot's scores (Eqs. 10, 14), in blocks of copies (`_slots`).
+    rate_k, G_k = np.empty(K), np.empty(K)
+    for b0 in range(0, K, _NB):
+        _slots(b0, min(_NB, K - b0), Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power,
+               True, True, nlos, los, f, noise, rate_k, G_k)
+    # Energy (Eq. 16) and reward (Eq. 24).
+    for k in range(K):
+        rate, G, v, violation = rate_k[k], G_k[k], out[k, 10], out[k, 12]
         gain_db = 10.0 * math.log10(max(G, gain_floor[k]))
         v2 = v * v
         power = (prop[0, k] * (prop[3, k] + prop[1, k] * v2 / prop[2, k])
@@ -245,29 +341,4 @@ def _step_copies(k0, k1, a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move,
         out[k, 0], out[k, 1], out[k, 2] = rate, gain_db, energy_n
         out[k, 3], out[k, 4], out[k, 5], out[k, 6] = t0, t1, t2, t3
         out[k, 7] = ((t0 + t1) + t2) + t3
-        out[k, 8], out[k, 9], out[k, 10], out[k, 11], out[k, 12] = G, energy, v, yaw, violation
-
-
-
-@_jit
-def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weights, neg_penalty, gain_floor,
-             e_min, e_max, normals, slot, Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power,
-             nlos, los, f, noise, out):
-    """One MDP slot of K copies (`mdp.BatchMDP.step`), the users' random walk already done.
-
-    Per copy k: g_N from ``normals[k, slot] (N, M, 2)`` into ``nlos``; clip ``a_in[k]`` to [-1, 1];
-    decode it (`mdp.decode_action`: W_raw into ``ev_W`` with its full-power scale P_max / ||W_raw||_F^2
-    into ``ev_power``, theta = pi (a + 1) into ``ev_theta``, v = (a + 1) V_max / 2, yaw = pi a); move the
-    UAV (Eq. 15, `_move`) in ``qr (3, K)``, clipped to ``area (2, K)``; score the slot at the UAV after
-    the move (``after_move[k]``) or before it (the position into ``ev_q``); P(v) from ``prop (8, K)``
-    (`physics._propulsion_constants`), E = P(v) t_d (Eq. 16), E' = (E_max - E)/(E_max - E_min); the
-    reward (Eq. 24) ``sum_i weights_i v_i + neg_penalty * violation`` with v = (R^U, 10 log10 max(G,
-    floor), E'). The other arrays are the `physics.SlotEvaluator`'s (`SlotEvaluator.args`).
-
-    ``out (K, 13)`` float64 receives per copy: the vector reward (R^U, G in dB, E'), the reward terms
-    (zeta_i eta_i v_i, then neg_penalty * violation), the reward, G, E, v, yaw and the violation (0 or 1).
-    """
-    _step_copies(0, a_in.shape[0], a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weights,
-                 neg_penalty, gain_floor, e_min, e_max, normals, slot, Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0,
-                 ev_theta, ev_W, ev_power, nlos, los, f, noise, out)
-
+        out[k, 8], out[k, 9] = G, energy

@@ -244,6 +244,40 @@ def test_evaluator_equals_the_public_functions(K):
         np.testing.assert_allclose(gain, want[1], rtol=RTOL, atol=0)
 
 
+def test_evaluator_copy_depends_on_its_own_inputs_only_across_blocks():
+    """The compiled evaluation runs blocks of copies, vectorised across them (`kernels._NB`): 150 random
+    slots of mixed scenarios (three blocks, the last one partial) give, bit for bit, what each slot gives
+    alone and what a reversed batch gives in reverse."""
+    from moisac import kernels
+    B = 2 * kernels._NB + 22
+    rng = np.random.default_rng(11)
+    pool = [Scenario(), Scenario().with_overrides({"channel.iota_bu": 3.5, "channel.rician_factor": 4.0,
+                                                   "channel.L0": 2e-3, "channel.iota_br": 2.5}),
+            Scenario().with_overrides({"bs.position": [20.0, 40.0, 25.0], "channel.noise_dbm": -70,
+                                       "channel.iota_ru": 2.6, "geometry.target": [250.0, 60.0, 3.0]})]
+    scs = [pool[i % 3] for i in range(B)]
+    link, q_r, q_u, W, theta, nlos, noise = _random_slots(scs, rng, B)
+    q_g = np.broadcast_to(np.array(link.q_g, dtype=float), (B, 3)).copy()
+    full = physics.LinkParams(link.M, link.Lx, link.Ly, link.q_b, q_u, q_g, link.L0, link.iota_bu, link.iota_br,
+                              link.iota_ru, link.rician)
+    rate, gain = physics.slot_objectives(full, q_r, None, theta, W, noise, q_u=q_u, q_g=q_g, nlos=nlos)
+    r = slice(None, None, -1)
+    rev = physics.LinkParams(link.M, link.Lx, link.Ly, np.asarray(link.q_b)[r], q_u[r], q_g[r], np.asarray(link.L0)[r],
+                             np.asarray(link.iota_bu)[r], np.asarray(link.iota_br)[r], np.asarray(link.iota_ru)[r],
+                             np.asarray(link.rician)[r])
+    rate_r, gain_r = physics.slot_objectives(rev, q_r[r], None, theta[r], W[r], noise[r], q_u=q_u[r], q_g=q_g[r],
+                                             nlos=nlos[r])
+    np.testing.assert_array_equal(rate_r[r], rate)
+    np.testing.assert_array_equal(gain_r[r], gain)
+    for b in (0, kernels._NB - 1, kernels._NB, B - 1):
+        one = physics.LinkParams(link.M, link.Lx, link.Ly, np.asarray(link.q_b)[b], q_u[b], q_g[b],
+                                 np.asarray(link.L0)[b], np.asarray(link.iota_bu)[b], np.asarray(link.iota_br)[b],
+                                 np.asarray(link.iota_ru)[b], np.asarray(link.rician)[b])
+        r1, g1 = physics.slot_objectives(one, q_r[b], None, theta[b], W[b], noise[b], q_u=q_u[b], q_g=q_g[b],
+                                         nlos=nlos[b])
+        assert r1 == rate[b] and g1 == gain[b]
+
+
 def test_slot_objectives_broadcasts_draws_like_channels_and_wraps_wide_phases():
     sc = Scenario()
     rng = np.random.default_rng(3)
