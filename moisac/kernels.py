@@ -56,10 +56,12 @@ def _cis(x):
 
 
 @_jit
-def _slots(b0, nb, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power, use_w_power, use_nlos, nlos,
-           los, f, noise, rate_out, G_out):
+def _slots(b0, nb, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power, use_w_power, use_nlos, g,
+           g_scale, los, f, noise, rate_out, G_out):
     """(R^U, G) of copies b0..b0+nb-1 (`physics.SlotEvaluator`, whose inputs these are) into ``rate_out`` and
-    ``G_out`` at the same indices; ``w_power[b]`` scales W's power when ``use_w_power``.
+    ``G_out`` at the same indices; ``w_power[b]`` scales W's power when ``use_w_power``; the NLoS parts
+    g_N of copy b are ``g_scale * (g[b, n, 2m] + j g[b, n, 2m + 1])`` (``g (B, N, 2M)`` float64: the
+    evaluator's complex ``nlos`` viewed as floats with scale 1, or the step's normals with 1/sqrt(2)).
 
     Every loop runs over the copies innermost (the arrays are batch last; unsigned indices, complex
     arrays read through float views, so the compiler vectorises across copies), and each copy goes
@@ -75,7 +77,7 @@ def _slots(b0, nb, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_pow
     u0 = np.uint64(b0)
     J = np.uint64(nb)
     one = np.uint64(1)
-    Wf, losf, nlosf = W.view(np.float64), los.view(np.float64), nlos.view(np.float64)  # re at 2b, im at 2b + 1
+    Wf, losf = W.view(np.float64), los.view(np.float64)  # re at 2b, im at 2b + 1
     ph = np.empty((P, nb))
     Zr, Zi = np.empty((Lm, P, nb)), np.empty((Lm, P, nb))
     Vr, Vi = np.empty((L, nb)), np.empty((L, nb))
@@ -158,7 +160,8 @@ def _slots(b0, nb, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_pow
                     k = np.uint64(2) * (u0 + j)
                     hr, hi = losf[t, m, k], losf[t, m, k + one]
                     if use_nlos:
-                        gr, gi, fb = nlosf[t, m, k], -nlosf[t, m, k + one], f[t, u0 + j]
+                        b = u0 + j
+                        gr, gi, fb = g[b, t, 2 * m] * g_scale, -(g[b, t, 2 * m + 1] * g_scale), f[t, b]
                         hr = hr + (gr * fb - gi * 0.0)
                         hi = hi + (gr * 0.0 + gi * fb)
                     zr, zi = Zr[m, 2 * T, j], Zi[m, 2 * T, j]
@@ -233,9 +236,10 @@ def evaluate(B, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power,
     """``(R^U (B,), G (B,))`` float64 of copies 0..B-1 (`physics.SlotEvaluator.__call__`), in blocks of
     `_NB` copies (`_slots`)."""
     rate, G = np.empty(B), np.empty(B)
+    g = nlos.view(np.float64)  # (B, N, 2M)
     for b0 in range(0, B, _NB):
         _slots(b0, min(_NB, B - b0), Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power,
-               use_w_power, use_nlos, nlos, los, f, noise, rate, G)
+               use_w_power, use_nlos, g, 1.0, los, f, noise, rate, G)
     return rate, G
 
 
@@ -264,10 +268,11 @@ def direct_links(B, q_b, targets, L0, iota_bu, c_los, c_nlos, los, f):
 @_jit
 def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weights, neg_penalty, gain_floor,
              e_min, e_max, normals, slot, Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power,
-             nlos, los, f, noise, out):
+             los, f, noise, out):
     """One MDP slot of K copies (`mdp.BatchMDP.step`), the users' random walk already done.
 
-    Per copy k: g_N from ``normals[slot, k] (N, M, 2)`` into ``nlos``; clip ``a_in[k]`` to [-1, 1];
+    Per copy k: g_N = (x + j y) / sqrt(2) from ``normals[slot, k] (N, M, 2)`` (as `physics.draw_nlos`);
+    clip ``a_in[k]`` to [-1, 1];
     decode it (`mdp.decode_action`: W_raw into ``ev_W`` with its full-power scale P_max / ||W_raw||_F^2
     into ``ev_power``, theta = pi (a + 1) into ``ev_theta``, v = (a + 1) V_max / 2, yaw = pi a); move the
     UAV (Eq. 15, `_move`) in ``qr (3, K)``, clipped to ``area (2, K)``; score the slot at the UAV after
@@ -283,12 +288,6 @@ def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weigh
     mn = M * N
     # Loops over the copies innermost where they write batch-last arrays (a copy's operations, and
     # their order, are those of one copy alone).
-    # The slot's NLoS parts g_N = (x + j y) / sqrt(2) (as `physics.draw_nlos`).
-    for n in range(N):
-        for m in range(M):
-            for k in range(K):
-                nlos[n, m, k] = complex(normals[slot, k, n, m, 0] * _SQRT_HALF,
-                                        normals[slot, k, n, m, 1] * _SQRT_HALF)
     # Decoding: clipped entries; W_raw and ||W_raw||_F^2 (summed over m, then i); theta; v and yaw.
     n2 = np.zeros(K)
     for m in range(M):
@@ -321,9 +320,10 @@ def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weigh
         out[k, 10], out[k, 11], out[k, 12] = v, yaw, violation
     # The slot's scores (Eqs. 10, 14), in blocks of copies (`_slots`).
     rate_k, G_k = np.empty(K), np.empty(K)
+    g = normals[slot].reshape((K, N, 2 * M))
     for b0 in range(0, K, _NB):
         _slots(b0, min(_NB, K - b0), Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power,
-               True, True, nlos, los, f, noise, rate_k, G_k)
+               True, True, g, _SQRT_HALF, los, f, noise, rate_k, G_k)
     # Energy (Eq. 16) and reward (Eq. 24).
     for k in range(K):
         rate, G, v, violation = rate_k[k], G_k[k], out[k, 10], out[k, 12]

@@ -454,7 +454,7 @@ class BatchMDP:
         kernels.mdp_step(actions, self.M, self.N, self.L, self.p_max, self.v_max, self.t_d, self._area_t, self._qr,
                      self.after_move, self._prop, self.weights, self._neg_penalty, self.gain_floor, self.e_min,
                      self.e_max, self._normals, slot, ev.Lx, ev.Ly, ev.q_b, ev.q_r, ev.targets, ev.expo, ev.L0,
-                     ev.sqrt_L0, ev.theta, ev.W, ev.w_power, ev.nlos, ev.los, ev.f, ev.noise, out)
+                     ev.sqrt_L0, ev.theta, ev.W, ev.w_power, ev.los, ev.f, ev.noise, out)
         vec, terms = out[:, 0:3], out[:, 3:7]  # [R^U, 10 log10 G, E'], then zeta_i eta_i v_i and -PV violation
         reward, gain, energy, v, yaw, violation = out[:, 7:].T.copy()
         self.t += 1

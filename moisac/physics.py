@@ -361,10 +361,10 @@ class SlotEvaluator:
     Nothing of size L x M is formed; the direct links' LoS part (Eq. 1) is computed once per users'
     positions (`refresh`).
 
-    Inputs live in the evaluator, batch last: write copies ``[..., :B]`` of ``q_r (3, B)`` (UAV
-    positions), ``theta (L, B)``, ``W (M, N, B)`` complex128 (the beamformers are ``sqrt(w_power) W``),
-    ``w_power (B,)``, ``nlos (N, M, B)`` complex128 (g_N) and ``targets (N + 1, 3, B)`` (the users,
-    then the sensing target; ``link``'s at first; call `refresh` after moving users), all float64
+    Inputs live in the evaluator, batch last but for ``nlos``: write copies ``[..., :B]`` of ``q_r (3, B)``
+    (UAV positions), ``theta (L, B)``, ``W (M, N, B)`` complex128 (the beamformers are ``sqrt(w_power) W``),
+    ``w_power (B,)`` and ``targets (N + 1, 3, B)``, and ``nlos[:B]`` of ``nlos (B, N, M)`` complex128 (g_N)
+    (``targets``: the users, then the sensing target; ``link``'s at first; call `refresh` after moving users), all float64
     unless said, then call. Every input starts as a valid slot (the UAV just off its BS). A copy's
     numbers depend on its own inputs only, bit for bit: not on B or on its place in the batch.
 
@@ -397,7 +397,7 @@ class SlotEvaluator:
         self.theta = np.zeros((L, B))
         self.W = np.ones((M, N, B), dtype=complex)
         self.w_power = np.ones(B)
-        self.nlos = np.zeros((N, M, B), dtype=complex)
+        self.nlos = np.zeros((B, N, M), dtype=complex)
         self.los = np.empty((N, M, B), dtype=complex)
         self.f = np.empty((N, B))
         self.refresh()
@@ -484,6 +484,6 @@ def slot_objectives(
         ev.theta[:, :n] = theta[s].T
         ev.W[..., :n] = W[s].transpose(1, 2, 0)
         if nlos is not None:
-            ev.nlos[..., :n] = nlos[s].transpose(1, 2, 0)
+            ev.nlos[:n] = nlos[s]
         rate[s], G[s] = ev(nlos=nlos is not None, w_power=False)
     return rate.reshape(full), G.reshape(full)

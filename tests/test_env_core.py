@@ -237,7 +237,7 @@ def test_evaluator_equals_the_public_functions(K):
         ev.q_r[:, :K], ev.theta[:, :K], ev.W[..., :K] = q_r.T, theta.T, W.transpose(1, 2, 0)
         ev.w_power[:K] = scale
         if g is not None:
-            ev.nlos[..., :K] = g.transpose(1, 2, 0)
+            ev.nlos[:K] = g
         rate, gain = ev(nlos=g is not None)
         want = _composed(link, q_r, q_u, q_g, W * np.sqrt(scale)[:, None, None], theta, g, noise)
         np.testing.assert_allclose(rate, want[0], rtol=RTOL, atol=0)
