@@ -290,12 +290,16 @@ def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weigh
     # their order, are those of one copy alone).
     # Decoding: clipped entries; W_raw and ||W_raw||_F^2 (summed over m, then i); theta; v and yaw.
     n2 = np.zeros(K)
+    Wf = ev_W.view(np.float64)  # re of copy k at 2k, im at 2k + 1
+    KK, two = np.uint64(K), np.uint64(2)  # unsigned copy indices: contiguous, vectorised stores
     for m in range(M):
         for i in range(N):
-            for k in range(K):
-                re = min(max(a_in[k, m * N + i], -1.0), 1.0)
-                im = min(max(a_in[k, mn + m * N + i], -1.0), 1.0)
-                ev_W[m, i, k] = complex(re, im)
+            e = m * N + i
+            for k in range(KK):
+                re = min(max(a_in[k, e], -1.0), 1.0)
+                im = min(max(a_in[k, mn + e], -1.0), 1.0)
+                Wf[m, i, two * k] = re
+                Wf[m, i, two * k + np.uint64(1)] = im
                 n2[k] += re * re + im * im
     for k in range(K):
         if n2[k] == 0.0:  # a W_raw of zeros has no direction: equal power everywhere
@@ -305,7 +309,7 @@ def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weigh
             n2[k] = float(mn)
         ev_power[k] = p_max[k] / n2[k]
     for l in range(L):
-        for k in range(K):
+        for k in range(KK):
             ev_theta[l, k] = (min(max(a_in[k, 2 * mn + l], -1.0), 1.0) + 1.0) * math.pi
     for k in range(K):
         v = 0.5 * (min(max(a_in[k, 2 * mn + L], -1.0), 1.0) + 1.0) * v_max[k]
