@@ -272,9 +272,8 @@ def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weigh
     """One MDP slot of K copies (`mdp.BatchMDP.step`), the users' random walk already done.
 
     Per copy k: g_N = (x + j y) / sqrt(2) from ``normals[slot, k] (N, M, 2)`` (as `physics.draw_nlos`);
-    clip ``a_in[k]`` to [-1, 1];
-    decode it (`mdp.decode_action`: W_raw into ``ev_W`` with its full-power scale P_max / ||W_raw||_F^2
-    into ``ev_power``, theta = pi (a + 1) into ``ev_theta``, v = (a + 1) V_max / 2, yaw = pi a); move the
+    clip ``a_in[k]`` to [-1, 1]; decode it (`mdp.decode_action`: W_raw into ``ev_W`` with its full-power
+    scale P_max / ||W_raw||_F^2 into ``ev_power``, theta = pi (a + 1) into ``ev_theta``, v = (a + 1) V_max / 2, yaw = pi a); move the
     UAV (Eq. 15, `_move`) in ``qr (3, K)``, clipped to ``area (2, K)``; score the slot at the UAV after
     the move (``after_move[k]``) or before it (the position into ``ev_q``); P(v) from ``prop (8, K)``
     (`physics._propulsion_constants`), E = P(v) t_d (Eq. 16), E' = (E_max - E)/(E_max - E_min); the

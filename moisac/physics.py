@@ -363,8 +363,8 @@ class SlotEvaluator:
 
     Inputs live in the evaluator, batch last but for ``nlos``: write copies ``[..., :B]`` of ``q_r (3, B)``
     (UAV positions), ``theta (L, B)``, ``W (M, N, B)`` complex128 (the beamformers are ``sqrt(w_power) W``),
-    ``w_power (B,)`` and ``targets (N + 1, 3, B)``, and ``nlos[:B]`` of ``nlos (B, N, M)`` complex128 (g_N)
-    (``targets``: the users, then the sensing target; ``link``'s at first; call `refresh` after moving users), all float64
+    ``w_power (B,)`` and ``targets (N + 1, 3, B)`` (the users, then the sensing target; ``link``'s at first;
+    call `refresh` after moving users), and ``nlos[:B]`` of ``nlos (B, N, M)`` complex128 (g_N), all float64
     unless said, then call. Every input starts as a valid slot (the UAV just off its BS). A copy's
     numbers depend on its own inputs only, bit for bit: not on B or on its place in the batch.
 
