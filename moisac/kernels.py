@@ -271,7 +271,8 @@ def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weigh
              los, f, noise, out):
     """One MDP slot of K copies (`mdp.BatchMDP.step`), the users' random walk already done.
 
-    Per copy k: g_N = (x + j y) / sqrt(2) from ``normals[slot, k] (N, M, 2)`` (as `physics.draw_nlos`);
+    Per copy k: g_N = (x + j y) / sqrt(2) from ``normals[k, slot] (N, M, 2)`` (``normals (K, block, N, M,
+    2)`` C-contiguous, each copy's block of slots as its generator drew it; as `physics.draw_nlos`);
     clip ``a_in[k]`` to [-1, 1]; decode it (`mdp.decode_action`: W_raw into ``ev_W`` with its full-power
     scale P_max / ||W_raw||_F^2 into ``ev_power``, theta = pi (a + 1) into ``ev_theta``, v = (a + 1) V_max / 2, yaw = pi a); move the
     UAV (Eq. 15, `_move`) in ``qr (3, K)``, clipped to ``area (2, K)``; score the slot at the UAV after
@@ -323,7 +324,7 @@ def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weigh
         out[k, 10], out[k, 11], out[k, 12] = v, yaw, violation
     # The slot's scores (Eqs. 10, 14), in blocks of copies (`_slots`).
     rate_k, G_k = np.empty(K), np.empty(K)
-    g = normals[slot].reshape((K, N, 2 * M))
+    g = normals.reshape((K, normals.shape[1], N, 2 * M))[:, slot]  # (K, N, 2M), strided over k
     for b0 in range(0, K, _NB):
         _slots(b0, min(_NB, K - b0), Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power,
                True, True, g, _SQRT_HALF, los, f, noise, rate_k, G_k)

@@ -238,8 +238,7 @@ class BatchMDP:
         # Random draws: a block of slots per copy (one slot without draw_ahead; at most ~16 MB).
         per_slot = K * self.N * (self.M * 2 + 1)
         self._block = max(1, min(self.T, (1 << 21) // per_slot)) if draw_ahead else 1
-        self._normals = np.empty((self._block, K, self.N, self.M, 2))  # slot-major: a slot's normals in one run
-        self._drawing = np.empty((self._block, self.N, self.M, 2))  # one copy's block, as drawn
+        self._normals = np.empty((K, self._block, self.N, self.M, 2))  # copy-major: each copy's block as drawn
         self._headings = np.empty((self._walkers.size, self._block, self.N))
         self._drawn = (0, 0)  # the block holds slots [t0, t1)
         self._block_start: list[dict[str, Any]] = []
@@ -306,11 +305,10 @@ class BatchMDP:
         j = 0
         for k, g in enumerate(self.rngs):
             if self.walk[k] > 0:
-                self._draw(g, self._headings[j, :n], self._drawing[:n])
+                self._draw(g, self._headings[j, :n], self._normals[k, :n])
                 j += 1
             else:
-                self._draw(g, None, self._drawing[:n])
-            self._normals[:n, k] = self._drawing[:n]
+                self._draw(g, None, self._normals[k, :n])
         self._drawn = (self.t, self.t + n)
 
     def _exact_states(self) -> list[dict[str, Any]]:
@@ -347,7 +345,7 @@ class BatchMDP:
         have = min(max(t1 - self.t, 0), slots)  # slots already in the block
         if have:
             i = self.t - t0
-            normals[:have] = self._normals[i:i + have, k]
+            normals[:have] = self._normals[k, i:i + have]
             if walks:
                 heading[:have] = self._headings[int(np.searchsorted(self._walkers, k)), i:i + have]
         if have < slots:
