@@ -124,6 +124,43 @@ def test_split_critic_targets_sum_to_the_one_critic_target():
     assert torch.equal(buf2.rew_beam, buf.rew_beam)
 
 
+@pytest.mark.parametrize("critic", ["split", "mlp"])
+def test_twin_critic_target_is_the_minimum_of_both_targets(critic):
+    """hp.twin_critic (TD3): y uses min(Q1', Q2')(s', mu'(s')), both critics regress on it, the priorities
+    are Q1's TD errors; a checkpoint round-trips both critics."""
+    hp = HParams(hidden=16, actor="mlp", twin_critic=True, critic=critic)
+    agent = GDMDDPG(16, A, hp, [0, 1], layout=(M, N, L))
+    assert agent.critic2 is not None
+    buf = ReplayBuffer(2, 16, A, ReplayConfig(capacity=50))
+    for _ in range(20):
+        r = np.random.rand(2)
+        buf.add(np.random.rand(2, 16), np.random.rand(2, A), r, np.random.rand(2, 16), np.zeros(2), rew_beam=0.3 * r)
+    batch = buf.sample(8, [torch.Generator().manual_seed(k) for k in range(2)])
+    with torch.no_grad():
+        a2 = agent._policy(agent.actor_t, batch.next_obs)
+        q1, q2 = agent.critic_t(batch.next_obs, a2), agent.critic2_t(batch.next_obs, a2)
+        assert not torch.equal(q1, q2)  # two different critics
+        q_next = torch.minimum(q1, q2)
+        y = batch.rew + hp.gamma * (1 - batch.done) * q_next
+        if critic == "split":
+            y_c = (batch.rew - batch.rew_beam) + hp.gamma * (1 - batch.done) * q_next
+            loss = sum(((rb - batch.rew_beam) ** 2 + (c - y_c) ** 2).mean(-1)
+                       for rb, c in (q.parts(batch.obs, batch.act) for q in (agent.critic, agent.critic2)))
+        else:
+            loss = sum(((q(batch.obs, batch.act) - y) ** 2).mean(-1) for q in (agent.critic, agent.critic2))
+        td = (agent.critic(batch.obs, batch.act) - y).abs()
+    c2_before = [p.clone() for p in agent.critic2.parameters()]
+    out = agent.update(batch)
+    torch.testing.assert_close(out["critic_loss"], loss)
+    torch.testing.assert_close(out["td"], td)
+    assert all(not torch.equal(p, q) for p, q in zip(agent.critic2.parameters(), c2_before))  # it learns too
+    other = GDMDDPG(16, A, hp, [5, 6], layout=(M, N, L))
+    other.load_state_dict(agent.state_dict())
+    with torch.no_grad():
+        assert torch.equal(other.critic2_t(batch.obs, batch.act), agent.critic2_t(batch.obs, batch.act))
+    assert GDMDDPG(16, A, HParams(hidden=16, actor="mlp"), [0], layout=(M, N, L)).critic2 is None
+
+
 def test_papers_critic_and_head_are_selectable():
     hp = HParams(hidden=8, critic="mlp", critic_input="raw", actor_out="box", actor="mlp")
     agent = GDMDDPG(16, A, hp, [0], layout=(M, N, L))

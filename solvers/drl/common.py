@@ -100,6 +100,10 @@ class HParams:
     """LayerNorm on the critic's hidden layers."""
     n_step: int = 1
     """n-step TD targets (replay.ReplayBuffer._n_step); 1 is the paper's one-step target."""
+    twin_critic: bool = False
+    """GDMDDPG / DDPG: TD3's clipped double-Q (Fujimoto et al. 2018): a second critic, both regress on
+    y = r + gamma (1 - done) min(Q1', Q2')(s', mu'(s')), the actor follows Q1. False is the paper's one
+    critic. (SAC always has twin critics.)"""
     actor_out: Literal["box", "structured"] = "structured"
     """(choice) How a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
     actor, the final clip for the diffusion chain) or "structured" (the beam's direction, phases and

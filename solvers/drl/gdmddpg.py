@@ -5,7 +5,8 @@ the exploration noise perturbation (Eq. 42) is on or off; replay is uniform, PER
 DDPG is (mlp, noise on, uniform), as the paper runs it; GDMDDPG is (diffusion, on, rper).
 
 Per update, for every agent at once (Eqs. 26-29, 47), with the paper's critic (hp.critic = "mlp"):
-    y      = r + gamma (1 - done) Q'(s', mu'(s'))
+    y      = r + gamma (1 - done) Q'(s', mu'(s'))           (hp.twin_critic: min(Q1', Q2')(s', mu'(s')),
+                                                              both critics regress on y, TD3)
     L_Q    = mean_b c_b (Q(s_b, a_b) - y_b)^2                (c_b = 1 unless PER/RPER)
     L_mu   = -mean_b Q(s_b, mu(s_b)) + lambda mean_b |u_b|^2  (through all G denoising steps; u the
                                                                pre-squash action, lambda = hp.action_l2)
@@ -82,10 +83,18 @@ class GDMDDPG:
         self.critic.to(self.device)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
-        self.soft_update = SoftUpdate((self.critic_t, self.critic), (self.actor_t, self.actor))  # Eq. 29
+        pairs = [(self.critic_t, self.critic), (self.actor_t, self.actor)]
+        critic_params = list(self.critic.parameters())
+        self.critic2 = self.critic2_t = None
+        if hp.twin_critic:  # TD3's second critic (its own initial weights, from the same init streams)
+            self.critic2 = make_critic(self.K, obs_dim, act_dim, init_gens, hp, layout, dtype).to(self.device)
+            self.critic2_t = copy.deepcopy(self.critic2).requires_grad_(False)
+            pairs.append((self.critic2_t, self.critic2))
+            critic_params += list(self.critic2.parameters())
+        self.soft_update = SoftUpdate(*pairs)  # Eq. 29
         lrs = lrs or [(hp.actor_lr, hp.critic_lr)] * self.K
         self.actor_opt = BatchedAdam(self.actor.parameters(), [a for a, _ in lrs])
-        self.critic_opt = BatchedAdam(self.critic.parameters(), [c for _, c in lrs])
+        self.critic_opt = BatchedAdam(critic_params, [c for _, c in lrs])
         self.gens = make_generators([s + 104729 for s in seeds], self.device)  # acting and training noise
         self._ones = torch.ones(self.K, dtype=dtype, device=self.device)  # d sum_k L_k / d L_k
         # Per-entry sigma of the noise perturbation: hp.beam_noise_scale on the beam entries (all but the last 2).
@@ -122,18 +131,29 @@ class GDMDDPG:
         """One gradient step for every agent; returns per-agent losses (K,) and |TD errors| (K, B)."""
         s, a, r, s2, d, w = batch.obs, batch.act, batch.rew, batch.next_obs, batch.done, batch.weights
         gamma = self.hp.gamma if batch.discount is None else batch.discount  # gamma^m for n-step batches
+        critics = (self.critic,) if self.critic2 is None else (self.critic, self.critic2)
         with torch.no_grad():
-            q_next = self.critic_t(s2, self._policy(self.actor_t, s2))
+            a2 = self._policy(self.actor_t, s2)
+            q_next = self.critic_t(s2, a2)
+            if self.critic2_t is not None:  # TD3's clipped double-Q target
+                q_next = torch.minimum(q_next, self.critic2_t(s2, a2))
         if self.split:
             r_beam = batch.rew_beam
             y = td_target(r - r_beam, gamma, d, q_next)
-            rb, c = self.critic.parts(s, a)
-            td = rb + c - (y + r_beam)  # the TD error of the total Q (PER priorities)
-            critic_loss = (w * ((rb - r_beam).pow(2) + (c - y).pow(2))).mean(-1)
+            critic_loss = 0.0
+            for i, q in enumerate(critics):
+                rb, c = q.parts(s, a)
+                if i == 0:
+                    td = rb + c - (y + r_beam)  # the TD error of the (first) total Q (PER priorities)
+                critic_loss = critic_loss + (w * ((rb - r_beam).pow(2) + (c - y).pow(2))).mean(-1)
         else:
             y = td_target(r, gamma, d, q_next)
-            td = self.critic(s, a) - y
-            critic_loss = (w * td.pow(2)).mean(-1)
+            critic_loss = 0.0
+            for i, q in enumerate(critics):
+                e = q(s, a) - y
+                if i == 0:
+                    td = e
+                critic_loss = critic_loss + (w * e.pow(2)).mean(-1)
         self.critic_opt.zero_grad()
         critic_loss.backward(self._ones)  # = critic_loss.sum().backward(): every agent's own loss
         self.critic_opt.step()
@@ -156,10 +176,13 @@ class GDMDDPG:
             "actor_t": self.actor_t.state_dict(), "critic_t": self.critic_t.state_dict(),
             "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
             "gens": [g.get_state() for g in self.gens],
+            **({} if self.critic2 is None else {"critic2": self.critic2.state_dict(),
+                                                 "critic2_t": self.critic2_t.state_dict()}),
         }
 
     def load_state_dict(self, d: dict) -> None:
-        for name in ("actor", "critic", "actor_t", "critic_t"):
+        names = ("actor", "critic", "actor_t", "critic_t") + (() if self.critic2 is None else ("critic2", "critic2_t"))
+        for name in names:
             getattr(self, name).load_state_dict(d[name])
         self.actor_opt.load_state_dict(d["actor_opt"])
         self.critic_opt.load_state_dict(d["critic_opt"])

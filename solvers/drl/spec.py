@@ -145,6 +145,8 @@ class TrainSpec:
         if self.conditioning == "none":  # fields added with conditioning: unconditioned keys stay as they were
             d.pop("conditioning")
             d["hp"].pop("zeta_alpha")
+        if not self.hp.twin_critic:  # added later: runs without it keep their keys
+            d["hp"].pop("twin_critic")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
