@@ -56,8 +56,28 @@ def _cis(x):
 
 
 @_jit
+def _scratch(T, M, L, Lm, nb):
+    """`_slots`' work arrays for blocks of at most ``nb`` copies (allocated once per batch)."""
+    P = 2 * T + 1
+    return (np.empty((P, nb)), np.empty((Lm, P, nb)), np.empty((Lm, P, nb)), np.empty((L, nb)), np.empty((L, nb)),
+            np.empty((T, M, nb)), np.empty((T, M, nb)), np.empty((T + 1, nb)), np.empty((T + 1, nb)),
+            np.empty(nb), np.empty(nb), np.empty(nb), np.empty(nb), np.empty(nb), np.empty(nb))
+
+
+@_jit
+def _blocks(B, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power, use_w_power, use_nlos, g, g_scale,
+            los, f, noise, rate_out, G_out):
+    """`_slots` over copies 0..B-1 in blocks of `_NB`, with one set of work arrays."""
+    Lm = max(Lx, Ly, W.shape[0], 2)
+    work = _scratch(targets.shape[0], W.shape[0], Lx * Ly, Lm, min(_NB, max(B, 1)))
+    for b0 in range(0, B, _NB):
+        _slots(b0, min(_NB, B - b0), Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power, use_w_power,
+               use_nlos, g, g_scale, los, f, noise, rate_out, G_out, work)
+
+
+@_jit
 def _slots(b0, nb, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power, use_w_power, use_nlos, g,
-           g_scale, los, f, noise, rate_out, G_out):
+           g_scale, los, f, noise, rate_out, G_out, work):
     """(R^U, G) of copies b0..b0+nb-1 (`physics.SlotEvaluator`, whose inputs these are) into ``rate_out`` and
     ``G_out`` at the same indices; ``w_power[b]`` scales W's power when ``use_w_power``; the NLoS parts
     g_N of copy b are ``g_scale * (g[b, n, 2m] + j g[b, n, 2m + 1])`` (``g (B, N, 2M)`` float64: the
@@ -67,7 +87,7 @@ def _slots(b0, nb, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_pow
     arrays read through float views, so the compiler vectorises across copies), and each copy goes
     through the same floating-point operations in the same order: complex a * b = (a.re b.re - a.im b.im,
     a.re b.im + a.im b.re), a real x taken as x + 0j, sums from 0. A copy's numbers therefore do not
-    depend on the batch or the block."""
+    depend on the batch or the block. ``work``: the arrays of `_scratch` (at least nb copies wide)."""
     T = targets.shape[0]
     N = T - 1
     M = W.shape[0]
@@ -78,15 +98,7 @@ def _slots(b0, nb, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_pow
     J = np.uint64(nb)
     one = np.uint64(1)
     Wf, losf = W.view(np.float64), los.view(np.float64)  # re at 2b, im at 2b + 1
-    ph = np.empty((P, nb))
-    Zr, Zi = np.empty((Lm, P, nb)), np.empty((Lm, P, nb))
-    Vr, Vi = np.empty((L, nb)), np.empty((L, nb))
-    Rr, Ri = np.empty((T, M, nb)), np.empty((T, M, nb))
-    d2 = np.empty((T + 1, nb))
-    amp = np.empty((T + 1, nb))
-    Sr, Si = np.empty(nb), np.empty(nb)
-    ar, ai = np.empty(nb), np.empty(nb)
-    yr, yi = np.empty(nb), np.empty(nb)
+    ph, Zr, Zi, Vr, Vi, Rr, Ri, d2, amp, Sr, Si, ar, ai, yr, yi = work
     # Geometry: BS -> IRS (row T of d2, ph[2T] = pi k_x), then IRS -> user t / target; pi k_x, pi k_y of
     # each (Eqs. 2, 4, 14); Sr, Si hold pi k_x, pi k_y of the BS -> IRS direction.
     for j in range(J):
@@ -237,9 +249,8 @@ def evaluate(B, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power,
     `_NB` copies (`_slots`)."""
     rate, G = np.empty(B), np.empty(B)
     g = nlos.view(np.float64)  # (B, N, 2M)
-    for b0 in range(0, B, _NB):
-        _slots(b0, min(_NB, B - b0), Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power,
-               use_w_power, use_nlos, g, 1.0, los, f, noise, rate, G)
+    _blocks(B, Lx, Ly, q_b, q_r, targets, expo, L0, sqrt_L0, theta, W, w_power, use_w_power, use_nlos, g, 1.0,
+            los, f, noise, rate, G)
     return rate, G
 
 
@@ -325,9 +336,8 @@ def mdp_step(a_in, M, N, L, p_max, v_max, t_d, area, qr, after_move, prop, weigh
     # The slot's scores (Eqs. 10, 14), in blocks of copies (`_slots`).
     rate_k, G_k = np.empty(K), np.empty(K)
     g = normals.reshape((K, normals.shape[1], N, 2 * M))[:, slot]  # (K, N, 2M), strided over k
-    for b0 in range(0, K, _NB):
-        _slots(b0, min(_NB, K - b0), Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power,
-               True, True, g, _SQRT_HALF, los, f, noise, rate_k, G_k)
+    _blocks(K, Lx, Ly, q_b, ev_q, targets, expo, L0, sqrt_L0, ev_theta, ev_W, ev_power, True, True, g, _SQRT_HALF,
+            los, f, noise, rate_k, G_k)
     # Energy (Eq. 16) and reward (Eq. 24).
     for k in range(K):
         rate, G, v, violation = rate_k[k], G_k[k], out[k, 10], out[k, 12]
