@@ -223,6 +223,27 @@ def test_corrupt_or_foreign_checkpoint_is_refused(tmp_path):
         train(spec, other, progress=False)
 
 
+def test_a_resumed_run_may_change_checkpoint_every(tmp_path):
+    """How often a run is checkpointed does not change its numbers, so it is not part of the job's key;
+    checkpoints that hold the older key (with checkpoint_every) are still taken."""
+    mk = lambda every: make_spec("ddpg", 3, [0], scenario_overrides=TINY_SC, hp_overrides=TINY_HP,  # noqa: E731
+                                 eval_every=0, eval_episodes=1, checkpoint_every=every)
+    assert mk(1).key() == mk(7).key() and mk(1).key(legacy=True) != mk(7).key(legacy=True)
+    train(mk(1), tmp_path, progress=False)
+    files = {f: (tmp_path / f).read_bytes() for f in ("eval.csv", "episodes.csv")}
+    train(mk(5), tmp_path, progress=False)  # the finished job, found under another checkpoint_every
+    assert {f: (tmp_path / f).read_bytes() for f in files} == files
+    ck = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    for key, ok in ((mk(1).key(legacy=True), True), (mk(5).key(legacy=True), False)):
+        ck["key"] = key
+        torch.save(ck, tmp_path / "checkpoint.pt")
+        if ok:
+            train(mk(1), tmp_path, progress=False)
+        else:
+            with pytest.raises(CheckpointError, match="another job"):
+                train(mk(1), tmp_path, progress=False)
+
+
 # ---------------------------------------------------------------------------------------------
 # Real (short) training
 # ---------------------------------------------------------------------------------------------

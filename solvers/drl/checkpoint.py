@@ -100,7 +100,7 @@ class RunDir:
         key = self.spec.key()
         try:
             ck = torch.load(self.ckpt_path, map_location=self.spec.device, weights_only=True)
-            if ck.get("key") != key:
+            if ck.get("key") not in (key, self.spec.key(legacy=True)):
                 raise CheckpointError(f"{self.ckpt_path}: belongs to another job (spec key {ck.get('key')} != "
                                       f"{key}); use another --out or delete it")
             if run.agent.learns:

@@ -138,10 +138,14 @@ class TrainSpec:
                    action_mode=d.get("action_mode", "full"), knowledge=d.get("knowledge", "los"),
                    conditioning=d.get("conditioning", "none"))
 
-    def key(self) -> str:
-        """Hash of everything that determines the numbers (the device is left out)."""
+    def key(self, legacy: bool = False) -> str:
+        """Hash of everything that determines the numbers: not the device, nor how often the run is
+        checkpointed (a resumed run may change ``checkpoint_every``; the numbers do not depend on it).
+        ``legacy``: the key as checkpoints written before that change hold it (with checkpoint_every)."""
         d = self.to_dict()
         d.pop("device")
+        if not legacy:
+            d.pop("checkpoint_every")
         if self.conditioning == "none":  # fields added with conditioning: unconditioned keys stay as they were
             d.pop("conditioning")
             d["hp"].pop("zeta_alpha")
