@@ -367,7 +367,8 @@ class Method:
     settings        the option values the method fixes (a DRL preset's switches), under the study's
     scenario        scenario overrides the method implies (comm-only: zeta = (1, 0, 0)), over the study's
     extra           solver settings the method fixes (DRL: TrainSpec fields such as action_mode)
-    knowledge       Job.knowledge (full or LoS channel knowledge) changes its numbers (enters the key)
+    knowledge       Job.knowledge (full or LoS channel knowledge) changes its numbers (enters the key);
+                    ``extra["knowledge"]`` fixes it (ao-hover-los), else the study's run / sweep sets it
     batching        "agents": a job of K agents, cut at run.max_agents (DRL); "seed": one job per seed
                     (one search serves every weight); "spread": runs evaluated one after another, cut
                     into one job per worker
@@ -608,7 +609,8 @@ def _episode_row(sc: Scenario, env_seed: int, ep: Mapping[str, np.ndarray]) -> d
 def _convex_episode(job: Job, sc: Scenario, env_seed: int) -> dict[str, np.ndarray]:
     from .convex import run_episode
 
-    return run_episode(job.method, sc, env_seed, channel_knowledge=job.knowledge)
+    knowledge = method(job.method).extra.get("knowledge", job.knowledge)  # ao-hover-los fixes its own
+    return run_episode(job.method, sc, env_seed, channel_knowledge=knowledge)
 
 
 def policy_episode(job: Job, sc: Scenario, env_seed: int) -> dict[str, np.ndarray]:
@@ -699,6 +701,10 @@ for _m in [
          "every zeta", _GDMDDPG, spec={"conditioning": "zeta"}),
     Method("ao-hover", "convex", "AO-hover", "#17becf", episodic(_convex_episode), marker="^", linestyle="--",
            help="per-slot AO beamforming, flying to the best hover point", knowledge=True, extra={"flight": "hover"},
+           code=("solvers.convex.trajectories", "solvers.convex.bounds")),
+    Method("ao-hover-los", "convex", "AO-hover (LoS)", "#0e6f7a", episodic(_convex_episode), marker="v",
+           linestyle="--", help="ao-hover that knows only the LoS part of the channels, what the DRL state implies "
+           "(the like-for-like reference for DRL)", knowledge=True, extra={"flight": "hover", "knowledge": "los"},
            code=("solvers.convex.trajectories", "solvers.convex.bounds")),
     Method("ao-greedy", "convex", "AO-greedy", "#bcbd22", episodic(_convex_episode), marker="^", linestyle="--",
            help="per-slot AO beamforming, greedy (speed, yaw) each slot", knowledge=True, extra={"flight": "greedy"},

@@ -80,3 +80,25 @@ def test_run_validates_what_a_solver_returns(bad, match, monkeypatch):
     NaN_ok = api.Result(eval=[_row(0, 0, **{"return": math.nan, "rate_bound": math.nan})])
     monkeypatch.setitem(api.REGISTRY, "toy", dataclasses.replace(toy, solve=lambda job, o, p: NaN_ok))
     assert api.run(api.Job("toy", (Scenario(),), (0,)), "unused") is NaN_ok  # a metric it cannot measure: NaN
+
+
+def test_ao_hover_los_is_ao_hover_with_los_knowledge_whatever_the_job_says(tmp_path):
+    """The like-for-like reference for DRL: ao-hover-los fixes its channel knowledge to the LoS part, so it
+    equals ao-hover run with knowledge "los" (and differs from ao-hover with full knowledge), and a study's
+    run.knowledge = "full" does not change it (its expanded run carries "los" in its key)."""
+    from moisac.runner.expand import resolve_run
+    from moisac.runner.schema import load_study
+
+    sc = Scenario().with_overrides({"horizon.slots": 3})
+    run = lambda m, k: api.run(api.Job(m, (sc,), (0,), eval_episodes=1, knowledge=k), tmp_path / f"{m}-{k}",  # noqa: E731
+                               progress=False).eval[0]
+    los, fixed, full = run("ao-hover", "los"), run("ao-hover-los", "full"), run("ao-hover", "full")
+    keys = ("return", "rate", "gain_db", "energy")
+    assert [los[k] for k in keys] == [fixed[k] for k in keys]
+    assert full["rate"] != los["rate"]
+    f = tmp_path / "s.toml"
+    f.write_text('title = "t"\nmethods = ["ao-hover", "ao-hover-los"]\nseeds = [0]\nmetrics = ["rate"]\n'
+                 '[run]\nknowledge = "full"\n[plot]\nkind = "bars"\n[profiles.quick]\n')
+    spec = load_study(f).spec("quick")
+    assert resolve_run(spec, "ao-hover", {}, 0).knowledge == "full"
+    assert resolve_run(spec, "ao-hover-los", {}, 0).knowledge == "los"

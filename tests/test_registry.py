@@ -123,7 +123,7 @@ def test_the_method_lists_elsewhere_are_views_of_the_registry():
 
     drl = [n for n, m in api.REGISTRY.items() if m.options is api.HP]
     assert list(PRESETS) == drl and preset("comm-only")["scenario"] == {"reward.zeta": [1.0, 0.0, 0.0]}
-    assert trajectories.METHODS == api.methods(family="convex") == ("ao-hover", "ao-greedy")
+    assert trajectories.METHODS == api.methods(family="convex") == ("ao-hover", "ao-hover-los", "ao-greedy")
     assert {api.method(m).extra["flight"] for m in trajectories.METHODS} <= set(trajectories.FLIGHTS)
     assert api.METHODS == tuple(api.REGISTRY) and api.REFERENCE == ("nsga2", "nsga3")
     assert schema.METRICS is api.METRICS is conventions.METRICS
