@@ -171,12 +171,13 @@ def _run_baseline(args: argparse.Namespace) -> int:
     # the method's options at their defaults (its own settings and the run's: an NSGA search's knowledge)
     hp = (m.options.resolve({**m.settings, **{k: getattr(args, k) for k in m.options.from_run}})
           if m.options is not None else {})
-    job = api.Job(args.algo, (sc,) * len(seeds), seeds, hp=hp, eval_episodes=args.eval_episodes, knowledge=args.knowledge)
+    knowledge = api.channel_knowledge(args.algo, args.knowledge)  # ao-hover-los fixes its own
+    job = api.Job(args.algo, (sc,) * len(seeds), seeds, hp=hp, eval_episodes=args.eval_episodes, knowledge=knowledge)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = api.run(job, out, progress=not args.quiet)
     spec = {"method": args.algo, "seeds": list(seeds), "eval_episodes": args.eval_episodes,
-            "knowledge": args.knowledge, "scenario": sc.to_dict()}
+            "knowledge": knowledge, "scenario": sc.to_dict()}
     atomic_write(out / "spec.json", lambda f: f.write(json.dumps(spec, indent=1).encode()))
     _write_csv(out / "eval.csv", api.EVAL_FIELDS, res.eval)
     if res.fronts is not None:  # a reference method (NSGA): every seed's front, the eval rows are its picks
@@ -184,7 +185,7 @@ def _run_baseline(args: argparse.Namespace) -> int:
                 for s, F in zip(seeds, res.fronts) for f in F]
         _write_csv(out / "front.csv", ["seed", "rate", "gain_db", "energy"], rows)
         print(f"{args.algo}: {len(rows)} front points -> {out / 'front.csv'}")
-    _print_eval(args.algo, f"{args.eval_episodes} evaluation episode(s) ({args.knowledge} channel knowledge)",
+    _print_eval(args.algo, f"{args.eval_episodes} evaluation episode(s) ({knowledge} channel knowledge)",
                 len(seeds), str(out), res.eval)
     return 0
 

@@ -433,6 +433,13 @@ def method(name: str) -> Method:
         raise KeyError(f"unknown method {name!r}: expected one of {list(REGISTRY)}") from None
 
 
+def channel_knowledge(name: str, requested: str) -> str:
+    """The channel knowledge a run of method ``name`` uses: the one the method fixes
+    (``Method.extra["knowledge"]``, ao-hover-los), else ``requested`` (the study's or the command line's)."""
+    m = method(name)
+    return m.extra["knowledge"] if m.knowledge and "knowledge" in m.extra else requested
+
+
 def methods(**where: Any) -> tuple[str, ...]:
     """Names of the registered methods whose attributes equal `where` (``methods(family="convex")``)."""
     return tuple(n for n, m in REGISTRY.items() if all(getattr(m, k) == v for k, v in where.items()))
@@ -609,8 +616,7 @@ def _episode_row(sc: Scenario, env_seed: int, ep: Mapping[str, np.ndarray]) -> d
 def _convex_episode(job: Job, sc: Scenario, env_seed: int) -> dict[str, np.ndarray]:
     from .convex import run_episode
 
-    knowledge = method(job.method).extra.get("knowledge", job.knowledge)  # ao-hover-los fixes its own
-    return run_episode(job.method, sc, env_seed, channel_knowledge=knowledge)
+    return run_episode(job.method, sc, env_seed, channel_knowledge=channel_knowledge(job.method, job.knowledge))
 
 
 def policy_episode(job: Job, sc: Scenario, env_seed: int) -> dict[str, np.ndarray]:

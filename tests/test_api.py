@@ -102,3 +102,15 @@ def test_ao_hover_los_is_ao_hover_with_los_knowledge_whatever_the_job_says(tmp_p
     spec = load_study(f).spec("quick")
     assert resolve_run(spec, "ao-hover", {}, 0).knowledge == "full"
     assert resolve_run(spec, "ao-hover-los", {}, 0).knowledge == "los"
+
+
+def test_train_command_reports_the_knowledge_ao_hover_los_uses(tmp_path, capsys):
+    import json
+
+    from moisac.cli import main
+
+    out = tmp_path / "r"
+    assert main(["train", "--algo", "ao-hover-los", "--set", "horizon.slots=2", "--eval-episodes", "1",
+                 "--out", str(out), "--quiet"]) == 0
+    assert json.loads((out / "spec.json").read_text())["knowledge"] == "los"
+    assert "(los channel knowledge)" in capsys.readouterr().out

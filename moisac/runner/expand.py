@@ -187,9 +187,7 @@ def resolve_run(spec: Spec, method: str, point: dict[str, Any], seed: int) -> Ru
     m = api.method(method)
     sc_over = {**spec.scenario, **{k[9:]: v for k, v in point.items() if k.startswith("scenario.")}, **m.scenario}
     scenario = Scenario().with_overrides(sc_over)
-    # A method may fix its channel knowledge (ao-hover-los); otherwise the sweep point's, or the run's.
-    knowledge = m.extra["knowledge"] if m.knowledge and "knowledge" in m.extra else \
-        point.get("knowledge", spec.run["knowledge"])
+    knowledge = api.channel_knowledge(method, point.get("knowledge", spec.run["knowledge"]))
     opts = None
     if m.options is not None:
         opts = m.options.for_run(m.settings, spec.options.get(m.options.name, {}), point, {"knowledge": knowledge})
