@@ -122,6 +122,8 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ConfigError("--episodes", args.episodes, "an integer >= 1")
+    if args.beam_gap < 0:
+        raise ConfigError("--beam-gap", args.beam_gap, "an integer >= 0")
     try:
         spec, agent = api.load_run(args.run_dir, device=args.device)
     except api.CheckpointError as e:
@@ -136,7 +138,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
         print(f"moisac: error: {args.run_dir}: method {spec.method!r} has no networks: nothing to diagnose",
               file=sys.stderr)
         return 2
-    d = {"run_dir": str(args.run_dir), **api.diagnose(spec, agent, episodes=args.episodes)}
+    d = {"run_dir": str(args.run_dir), **api.diagnose(spec, agent, episodes=args.episodes, beam_gap_every=args.beam_gap)}
     print(api.format_diagnosis(d))
     if args.json:
         atomic_write(args.json, json.dumps(d, indent=1, allow_nan=False).encode())
@@ -285,6 +287,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description=_cmd_diagnose.__doc__)
     g.add_argument("run_dir", metavar="RUN_DIR", help="a run directory of `moisac train` (spec.json, checkpoint.pt)")
     g.add_argument("--episodes", type=int, default=3, help="held-out greedy episodes per agent (default 3)")
+    g.add_argument("--beam-gap", type=int, default=0, metavar="N",
+                   help="also score ao-hover's per-slot convex beam with LoS knowledge at every N-th slot of the "
+                        "held-out episodes, at the agent's positions and at ao-hover's point: what the agent's beam "
+                        "and its positions lose (about 1 s per sampled slot; default 0: off)")
     g.add_argument("--json", metavar="FILE", help="also write every number as JSON to FILE")
     g.add_argument("--device", default=None, help="torch device to load the run on (default: the run's own)")
     g.set_defaults(func=_cmd_diagnose)

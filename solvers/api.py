@@ -784,11 +784,12 @@ def load_run(run_dir: str | Path, device: str | None = None):
     return load_agent(run_dir, device=device)
 
 
-def diagnose(spec, agent, episodes: int = 3) -> dict[str, Any]:
-    """A trained run's critic, action gradients and saturation, measured (`solvers.drl.diagnose`)."""
+def diagnose(spec, agent, episodes: int = 3, beam_gap_every: int = 0) -> dict[str, Any]:
+    """A trained run's critic, action gradients and saturation, measured (`solvers.drl.diagnose`);
+    ``beam_gap_every`` > 0 adds the beam gap against the per-slot LoS solver at every n-th slot."""
     from .drl.diagnose import diagnose as _diagnose
 
-    return _diagnose(spec, agent, episodes=episodes)
+    return _diagnose(spec, agent, episodes=episodes, beam_gap_every=beam_gap_every)
 
 
 def format_diagnosis(d: dict[str, Any]) -> str:

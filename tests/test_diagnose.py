@@ -147,3 +147,26 @@ def test_cli_errors_are_one_line(ddpg_run, tmp_path, tmp_path_factory, capsys):
     _one_line_error(capsys, "nothing to diagnose")
     assert main(["diagnose", str(ddpg_run), "--episodes", "0"]) == 2
     _one_line_error(capsys, "--episodes")
+    assert main(["diagnose", str(ddpg_run), "--beam-gap", "-1"]) == 2
+    _one_line_error(capsys, "--beam-gap")
+
+
+def test_beam_gap_rebuilds_the_environments_slots_and_the_solver_beats_a_barely_trained_beam(ddpg_run, tmp_path,
+                                                                                              capsys):
+    """--beam-gap: each sampled slot is rebuilt from the episode's draws at the scored position, so the
+    agent's own beam scores exactly what the environment reported (a misaligned draw or the position
+    before the move would not); the per-slot LoS solver's beam there beats a 30-episode DDPG's beam."""
+    js = tmp_path / "gap.json"
+    assert main(["diagnose", str(ddpg_run), "--episodes", "1", "--beam-gap", "4", "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    assert "beam gap (every 4th slot, 2 slots)" in out and "LoS solver @ hover" in out
+    d = json.loads(js.read_text())
+    for a in d["agents"]:
+        g = a["beam_gap"]
+        assert g["slots"] == 2 and len(g["hover_point"]) == 1
+        assert g["check_err"] < 1e-9
+        assert g["beam_loss"] == pytest.approx(g["at_agent"]["r_beam"] - g["agent"]["r_beam"], abs=1e-12)
+        assert g["position_loss"] == pytest.approx(g["at_hover"]["r_beam"] - g["at_agent"]["r_beam"], abs=1e-12)
+        assert g["at_agent"]["rate"] > g["agent"]["rate"] + 1.0 and g["beam_loss"] > 0.5
+    spec, agent = load_agent(ddpg_run)
+    assert all(a["beam_gap"] is None for a in diagnose(spec, agent, episodes=1)["agents"])  # off by default

@@ -41,7 +41,7 @@ from .closed_forms import sensing_closed_form, wmmse
 from .irs_step import irs_elementwise_weighted
 from .slot import Slot, SlotWeights, power, slot_from_scenario
 
-__all__ = ["EpisodeConfig", "run_episode", "proxy_values", "hover_point", "FLIGHTS", "METHODS"]
+__all__ = ["EpisodeConfig", "run_episode", "proxy_values", "hover_point", "solve_slot", "FLIGHTS", "METHODS"]
 
 FLIGHTS = ("hover", "greedy")  # the flight rules implemented here; a convex method names its rule
 
@@ -98,7 +98,9 @@ def proxy_values(slot: Slot, weights: SlotWeights) -> np.ndarray:
     return best
 
 
-def _solve(slot: Slot, weights: SlotWeights, cfg: EpisodeConfig, warm: TradeOff | None) -> TradeOff:
+def solve_slot(slot: Slot, weights: SlotWeights, cfg: EpisodeConfig, warm: TradeOff | None = None) -> TradeOff:
+    """The per-slot solve of ao-hover and ao-greedy: `ao.tradeoff` with the sizes of ``cfg``, warm-started
+    from ``warm`` (a previous slot's TradeOff) if given."""
     return tradeoff(slot, weights, taus=cfg.taus, irs=cfg.irs, max_iter=cfg.max_iter, warm=warm, polish=cfg.polish)
 
 
@@ -113,7 +115,7 @@ def hover_point(scenario: Scenario, q_u: np.ndarray, cfg: EpisodeConfig | None =
     slots = slot_from_scenario(scenario, q, q_u=q_u)
     score = proxy_values(slots, weights)
     top = np.argsort(-score)[: max(cfg.hover_top, 1)]
-    vals = [_solve(slots[int(k)], weights, cfg, None).best.value for k in top]
+    vals = [solve_slot(slots[int(k)], weights, cfg, None).best.value for k in top]
     return q[top[int(np.argmax(vals))], :2]
 
 
@@ -182,7 +184,7 @@ def run_episode(method: str, scenario: Scenario, seed: int, channel_knowledge: s
         if channel_knowledge == "los" and key in cache:
             sol = cache[key]
         else:
-            sol = _solve(slot_from_scenario(sc, q_eval, nlos=nlos, q_u=q_u), weights, cfg, warm)
+            sol = solve_slot(slot_from_scenario(sc, q_eval, nlos=nlos, q_u=q_u), weights, cfg, warm)
             if channel_knowledge == "los":
                 cache[key] = sol
         warm = sol

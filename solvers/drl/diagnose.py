@@ -50,6 +50,13 @@ zeta2 eta2 G' (``info["reward_terms"][:, 0] + [:, 1]``). Per agent k, and as a m
    means "rate" (bit/s/Hz), "gain_db" (dB) and "energy" (J/slot), and "penalties" (the number of slots
    that hit the area boundary, sum of info["violation"]).
 
+5. The beam gap (only when asked: ``beam_gap_every`` > 0, `moisac diagnose --beam-gap N`; about a second
+   of convex solve per sampled slot): at every N-th slot of the same episodes, the agent's beam reward
+   against the beam of ao-hover's per-slot solver with LoS knowledge, the solver that sees what the
+   DRL state implies, once at the agent's own position and once at ao-hover's point. It splits what the
+   agent's beam reward misses into what its beam loses where it flies and what its positions lose
+   (`beam_gap`).
+
 `diagnose(spec, agent, episodes)` returns all of it as a JSON-ready dict; `action_stats` only the
 saturation (for benchmarks); `format_report` renders the dict as a text table.
 """
@@ -66,7 +73,7 @@ from .agent import RandomAgent
 from .common import make_generators, resolve_dtype
 from .sac import SAC
 
-__all__ = ["diagnose", "action_stats", "format_report", "action_groups", "saturation", "mc_returns",
+__all__ = ["diagnose", "beam_gap", "action_stats", "format_report", "action_groups", "saturation", "mc_returns",
            "SATURATED", "GROUPS"]
 
 SATURATED = 0.999  # |a| at or above this counts as at the bound
@@ -128,7 +135,7 @@ def _pre_squash_fn(agent) -> tuple[str, float, Callable] | None:
 
 def _rollouts(spec, agent, env_seeds: Sequence[Sequence[int]], pre_squash: bool = False) -> dict[str, Any]:
     """Greedy episodes, one per entry of env_seeds (K seeds each). Arrays (E, T, K, ...): obs, act,
-    reward, r_beam, rate, gain_db, energy, violation; "raw" (E, T, K, A) the pre-squash values behind
+    reward, r_beam, rate, gain_db, energy, violation, position (the UAV after slot t's move); "raw" (E, T, K, A) the pre-squash values behind
     act (None if not asked or not available), with "raw_kind" and "raw_threshold"."""
     from .train import make_env
 
@@ -141,7 +148,7 @@ def _rollouts(spec, agent, env_seeds: Sequence[Sequence[int]], pre_squash: bool 
     if agent is None:  # uniform random actions, as the random method's evaluation
         agent = RandomAgent(spec.seeds, A, spec.device, dt)
     agent.begin_evaluation()
-    keys = ("obs", "act", "reward", "r_beam", "rate", "gain_db", "energy", "violation", "raw")
+    keys = ("obs", "act", "reward", "r_beam", "rate", "gain_db", "energy", "violation", "position", "raw")
     out: dict[str, list] = {k: [] for k in keys}
     for seeds in env_seeds:
         obs, _ = env.reset(seed=[int(s) for s in seeds])
@@ -166,7 +173,7 @@ def _rollouts(spec, agent, env_seeds: Sequence[Sequence[int]], pre_squash: bool 
             ep["act"].append(a)
             ep["reward"].append(r)
             ep["r_beam"].append(info["reward_terms"][:, 0] + info["reward_terms"][:, 1])
-            for k in ("rate", "gain_db", "energy", "violation"):
+            for k in ("rate", "gain_db", "energy", "violation", "position"):
                 ep[k].append(info[k])
             obs = obs2
         for k in keys:
@@ -246,6 +253,8 @@ def _mean_tree(items: list):
         return {k: _mean_tree([x.get(k) if x is not None else None for x in items]) for k in first}
     if isinstance(first, str):
         return first
+    if isinstance(first, list):  # per-agent lists (beam_gap's hover points) have no mean
+        return None
     vals = [float(x) for x in items if x is not None]
     return _num(np.mean(vals)) if vals else None
 
@@ -267,7 +276,66 @@ def action_stats(spec, agent, episodes: int = 3, seeds: Sequence | None = None) 
     return {"saturated": sat.pop("overall"), "saturated_by_group": sat}
 
 
-def diagnose(spec, agent, episodes: int = 3) -> dict[str, Any]:
+def beam_gap(spec, ro: dict[str, Any], env_seeds: Sequence[Sequence[int]], every: int) -> list[dict | None]:
+    """Section 5 of the module docstring, per agent: the greedy episodes' beam reward against ao-hover's
+    per-slot solver with LoS knowledge (`solvers.convex.trajectories.solve_slot`), at every ``every``-th
+    slot (t = 0, every, 2 every, ...). Each sampled slot is rebuilt from the episode's own draws
+    (`solvers.convex.bounds.episode_draws`) at the position where the environment scored it; three
+    beams are scored on that very slot:
+        agent       the agent's own (W, theta) (its rate and G equal the environment's: "check_err")
+        at_agent    the LoS solver's beam for the agent's position and the observed users
+        at_hover    the LoS solver's beam at ao-hover's point (`hover_point`), scored on the slot's draw
+                    rebuilt there: what the beam earns where ao-hover (LoS) parks
+    Each {rate, gain_db, r_beam} is a mean over the sampled slots; r_beam = zeta1 eta1 R + zeta2 eta2 G'.
+    at_agent - agent is what the agent's beam loses where it flies; at_hover - at_agent what its
+    positions lose. None for an action without a beam (the flight-only hybrid)."""
+    from moisac.mdp import decode_action
+    from solvers.convex.bounds import episode_draws, users_from_obs
+    from solvers.convex.slot import SlotWeights, slot_from_scenario
+    from solvers.convex.trajectories import EpisodeConfig, hover_point, solve_slot
+
+    if spec.action_mode != "full":
+        return [None] * spec.K
+    cfg, out = EpisodeConfig(), []
+    E, T = ro["act"].shape[:2]
+    ts = list(range(0, T, every))
+    for k, sc in enumerate(spec.scenarios):
+        w = SlotWeights.of(sc)
+        score = lambda slot, W, th: (slot.rate(W, th), slot.gain(W, th))  # noqa: E731
+        acc: dict[str, list] = {"agent": [], "at_agent": [], "at_hover": []}
+        err, hovers = 0.0, []
+        for e in range(E):
+            draws = episode_draws(sc, int(env_seeds[e][k]))
+            q_u0 = users_from_obs(sc, ro["obs"][e, 0, k])
+            hp_xy = hover_point(sc, q_u0, cfg)
+            q_h = np.array([hp_xy[0], hp_xy[1], sc.uav.altitude])
+            hovers.append([float(hp_xy[0]), float(hp_xy[1])])
+            sol_h = solve_slot(slot_from_scenario(sc, q_h, q_u=q_u0), w, cfg)
+            warm = None
+            for t in ts:
+                q = ro["position"][e, t, k]
+                full = slot_from_scenario(sc, q, nlos=draws["nlos"][t], q_u=draws["q_u"][t])
+                W, th, _, _ = decode_action(ro["act"][e, t, k], sc.M, sc.N, sc.L, sc.bs.p_max, sc.uav.v_max)
+                ra, ga = score(full, W, th)
+                err = max(err, abs(float(ra) - ro["rate"][e, t, k]),
+                          abs(10 * np.log10(max(float(ga), w.gain_floor)) - ro["gain_db"][e, t, k]))
+                acc["agent"].append((ra, ga))
+                warm = solve_slot(slot_from_scenario(sc, q, q_u=users_from_obs(sc, ro["obs"][e, t, k])), w, cfg, warm)
+                acc["at_agent"].append(score(full, warm.best.W, warm.best.theta))
+                full_h = slot_from_scenario(sc, q_h, nlos=draws["nlos"][t], q_u=draws["q_u"][t])
+                acc["at_hover"].append(score(full_h, sol_h.best.W, sol_h.best.theta))
+        row: dict[str, Any] = {"slots": len(ts) * E, "every": int(every), "check_err": _num(err), "hover_point": hovers}
+        for name, v in acc.items():
+            r, g = np.array([x[0] for x in v], float), np.array([x[1] for x in v], float)
+            row[name] = {"rate": _num(r.mean()), "gain_db": _num((10 * np.log10(np.maximum(g, w.gain_floor))).mean()),
+                         "r_beam": _num(w.value(r, g).mean())}
+        row["beam_loss"] = _num(row["at_agent"]["r_beam"] - row["agent"]["r_beam"])
+        row["position_loss"] = _num(row["at_hover"]["r_beam"] - row["at_agent"]["r_beam"])
+        out.append(row)
+    return out
+
+
+def diagnose(spec, agent, episodes: int = 3, beam_gap_every: int = 0) -> dict[str, Any]:
     """All the numbers of the module docstring for a trained (spec, agent), as plain JSON-ready values.
 
     Keys: "method", "algo", "actor" ("diffusion" | "mlp" | "gaussian"), "critic" ("mlp" | "split"),
@@ -284,6 +352,8 @@ def diagnose(spec, agent, episodes: int = 3) -> dict[str, Any]:
         raise ValueError(f"method {spec.method!r} has no networks: nothing to diagnose")
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if beam_gap_every < 0:
+        raise ValueError(f"beam_gap_every must be >= 0, got {beam_gap_every}")
     hp, K, T, gamma = spec.hp, spec.K, spec.scenarios[0].horizon.slots, spec.hp.gamma
     groups = action_groups(spec)
     env_seeds = _held_out_seeds(spec, episodes)
@@ -334,7 +404,11 @@ def diagnose(spec, agent, episodes: int = 3) -> dict[str, Any]:
                             "gain_db": per_slot(ro["gain_db"]), "energy": per_slot(ro["energy"]),
                             "penalties": per_episode(ro["violation"])}
         row["alpha"] = _num(alpha[k]) if alpha is not None else None
+        row["beam_gap"] = None
         agents.append(row)
+    if beam_gap_every > 0:
+        for row, gap in zip(agents, beam_gap(spec, ro, env_seeds, beam_gap_every)):
+            row["beam_gap"] = gap
 
     notes = []
     if isinstance(agent, SAC):
@@ -409,6 +483,16 @@ def format_report(d: dict[str, Any]) -> str:
         section(f"pre-squash {kind}: fraction |{kind}| > {thr:g}", by_group("frac_over"))
         section(f"pre-squash {kind}: fraction |{kind}| >= 0.999 (at the chain's clip)", by_group("frac_at_clip"))
     section("SAC temperature", [("alpha", ("alpha",))])
+    gap = [("agent", "agent"), ("at_agent", "LoS solver @ agent"), ("at_hover", "LoS solver @ hover")]
+    bg = next((a["beam_gap"] for a in d["agents"] if a.get("beam_gap")), None)
+    if bg:
+        section(f"beam gap (every {bg['every']}th slot, {bg['slots']} slots): r_beam = zeta1 eta1 R + zeta2 eta2 G'",
+                [(f"r_beam, {lab}", ("beam_gap", key, "r_beam")) for key, lab in gap]
+                + [(f"rate, {lab}", ("beam_gap", key, "rate")) for key, lab in gap]
+                + [(f"G dB, {lab}", ("beam_gap", key, "gain_db")) for key, lab in gap]
+                + [("beam loss (@ agent - agent)", ("beam_gap", "beam_loss")),
+                   ("position loss (@ hover - @ agent)", ("beam_gap", "position_loss")),
+                   ("check |rebuilt - environment|", ("beam_gap", "check_err"))])
     section("behaviour of the held-out greedy episodes (per episode / slot mean)",
             [("return", ("behaviour", "return")), ("rate bit/s/Hz", ("behaviour", "rate")),
              ("G dB", ("behaviour", "gain_db")), ("energy J/slot", ("behaviour", "energy")),
