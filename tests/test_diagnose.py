@@ -168,5 +168,8 @@ def test_beam_gap_rebuilds_the_environments_slots_and_the_solver_beats_a_barely_
         assert g["beam_loss"] == pytest.approx(g["at_agent"]["r_beam"] - g["agent"]["r_beam"], abs=1e-12)
         assert g["position_loss"] == pytest.approx(g["at_hover"]["r_beam"] - g["at_agent"]["r_beam"], abs=1e-12)
         assert g["at_agent"]["rate"] > g["agent"]["rate"] + 1.0 and g["beam_loss"] > 0.5
+        c = g["critic"]  # the critic's view of the two beams (same states, same flight entries)
+        assert c["solver_minus_agent"] == pytest.approx(c["solver"] - c["agent"], abs=1e-9)
+        assert 0 <= c["prefers_solver"] <= 1
     spec, agent = load_agent(ddpg_run)
     assert all(a["beam_gap"] is None for a in diagnose(spec, agent, episodes=1)["agents"])  # off by default

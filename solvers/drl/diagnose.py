@@ -55,7 +55,9 @@ zeta2 eta2 G' (``info["reward_terms"][:, 0] + [:, 1]``). Per agent k, and as a m
    against the beam of ao-hover's per-slot solver with LoS knowledge, the solver that sees what the
    DRL state implies, once at the agent's own position and once at ao-hover's point. It splits what the
    agent's beam reward misses into what its beam loses where it flies and what its positions lose
-   (`beam_gap`).
+   (`beam_gap`). It also asks the critic: Q(s, a) at the agent's action and at the solver's beam with the
+   agent's own flight entries. A critic that prefers the agent's worse beam has not learned the beam
+   reward near the optimum; one that prefers the solver's has, and the actor is not following it.
 
 `diagnose(spec, agent, episodes)` returns all of it as a JSON-ready dict; `action_stats` only the
 saturation (for benchmarks); `format_report` renders the dict as a text table.
@@ -288,15 +290,19 @@ def beam_gap(spec, ro: dict[str, Any], env_seeds: Sequence[Sequence[int]], every
                     rebuilt there: what the beam earns where ao-hover (LoS) parks
     Each {rate, gain_db, r_beam} is a mean over the sampled slots; r_beam = zeta1 eta1 R + zeta2 eta2 G'.
     at_agent - agent is what the agent's beam loses where it flies; at_hover - at_agent what its
-    positions lose. None for an action without a beam (the flight-only hybrid)."""
-    from moisac.mdp import decode_action
+    positions lose. Returns (rows, arrays): one row per agent (None for an action without a beam, the
+    flight-only hybrid, and then arrays None) and arrays {"obs" (K, n, S), "agent" (K, n, A), "solver"
+    (K, n, A)}: the sampled states, the agent's actions and the solver's beam with the agent's own
+    flight entries, for the critic's view of both (`diagnose`)."""
+    from moisac.mdp import decode_action, encode_action
     from solvers.convex.bounds import episode_draws, users_from_obs
     from solvers.convex.slot import SlotWeights, slot_from_scenario
     from solvers.convex.trajectories import EpisodeConfig, hover_point, solve_slot
 
     if spec.action_mode != "full":
-        return [None] * spec.K
+        return [None] * spec.K, None
     cfg, out = EpisodeConfig(), []
+    s_at, a_agent, a_sol = [], [], []  # (K, n, ...): the sampled states, the agent's and the solver's actions
     E, T = ro["act"].shape[:2]
     ts = list(range(0, T, every))
     for k, sc in enumerate(spec.scenarios):
@@ -304,6 +310,7 @@ def beam_gap(spec, ro: dict[str, Any], env_seeds: Sequence[Sequence[int]], every
         score = lambda slot, W, th: (slot.rate(W, th), slot.gain(W, th))  # noqa: E731
         acc: dict[str, list] = {"agent": [], "at_agent": [], "at_hover": []}
         err, hovers = 0.0, []
+        s_k, aa_k, as_k = [], [], []
         for e in range(E):
             draws = episode_draws(sc, int(env_seeds[e][k]))
             q_u0 = users_from_obs(sc, ro["obs"][e, 0, k])
@@ -322,6 +329,9 @@ def beam_gap(spec, ro: dict[str, Any], env_seeds: Sequence[Sequence[int]], every
                 acc["agent"].append((ra, ga))
                 warm = solve_slot(slot_from_scenario(sc, q, q_u=users_from_obs(sc, ro["obs"][e, t, k])), w, cfg, warm)
                 acc["at_agent"].append(score(full, warm.best.W, warm.best.theta))
+                a_s = encode_action(warm.best.W, warm.best.theta, np.zeros(()), np.zeros(()), sc.uav.v_max)
+                a_s[-2:] = ro["act"][e, t, k][-2:]  # the agent's own flight entries: only the beam differs
+                s_k.append(ro["obs"][e, t, k]), aa_k.append(ro["act"][e, t, k]), as_k.append(a_s)
                 full_h = slot_from_scenario(sc, q_h, nlos=draws["nlos"][t], q_u=draws["q_u"][t])
                 acc["at_hover"].append(score(full_h, sol_h.best.W, sol_h.best.theta))
         row: dict[str, Any] = {"slots": len(ts) * E, "every": int(every), "check_err": _num(err), "hover_point": hovers}
@@ -332,7 +342,8 @@ def beam_gap(spec, ro: dict[str, Any], env_seeds: Sequence[Sequence[int]], every
         row["beam_loss"] = _num(row["at_agent"]["r_beam"] - row["agent"]["r_beam"])
         row["position_loss"] = _num(row["at_hover"]["r_beam"] - row["at_agent"]["r_beam"])
         out.append(row)
-    return out
+        s_at.append(s_k), a_agent.append(aa_k), a_sol.append(as_k)
+    return out, {"obs": np.array(s_at), "agent": np.array(a_agent), "solver": np.array(a_sol)}
 
 
 def diagnose(spec, agent, episodes: int = 3, beam_gap_every: int = 0) -> dict[str, Any]:
@@ -407,7 +418,17 @@ def diagnose(spec, agent, episodes: int = 3, beam_gap_every: int = 0) -> dict[st
         row["beam_gap"] = None
         agents.append(row)
     if beam_gap_every > 0:
-        for row, gap in zip(agents, beam_gap(spec, ro, env_seeds, beam_gap_every)):
+        rows, arr = beam_gap(spec, ro, env_seeds, beam_gap_every)
+        if arr is not None:  # the critic's view: Q at the agent's action and at the solver's beam, same flight
+            with torch.no_grad():
+                q_a, q_s = (Q(torch.as_tensor(arr["obs"], dtype=dt, device=spec.device),
+                              torch.as_tensor(arr[x], dtype=dt, device=spec.device)).cpu().double().numpy()
+                            for x in ("agent", "solver"))
+            for k, gap in enumerate(rows):
+                gap["critic"] = {"agent": _num(q_a[k].mean()), "solver": _num(q_s[k].mean()),
+                                 "solver_minus_agent": _num((q_s[k] - q_a[k]).mean()),
+                                 "prefers_solver": _num((q_s[k] > q_a[k]).mean())}
+        for row, gap in zip(agents, rows):
             row["beam_gap"] = gap
 
     notes = []
@@ -490,7 +511,10 @@ def format_report(d: dict[str, Any]) -> str:
                 [(f"r_beam, {lab}", ("beam_gap", key, "r_beam")) for key, lab in gap]
                 + [(f"rate, {lab}", ("beam_gap", key, "rate")) for key, lab in gap]
                 + [(f"G dB, {lab}", ("beam_gap", key, "gain_db")) for key, lab in gap]
-                + [("beam loss (@ agent - agent)", ("beam_gap", "beam_loss")),
+                + [("critic Q, agent", ("beam_gap", "critic", "agent")),
+                   ("critic Q, LoS solver's beam", ("beam_gap", "critic", "solver")),
+                   ("fraction Q prefers the solver's", ("beam_gap", "critic", "prefers_solver")),
+                   ("beam loss (@ agent - agent)", ("beam_gap", "beam_loss")),
                    ("position loss (@ hover - @ agent)", ("beam_gap", "position_loss")),
                    ("check |rebuilt - environment|", ("beam_gap", "check_err"))])
     section("behaviour of the held-out greedy episodes (per episode / slot mean)",
