@@ -229,3 +229,47 @@ def test_bench_learn_prints_one_line_per_method(capsys):
     pat = r"^(\S+) rate=[-0-9.]+ gain_db=[-0-9.]+ energy=[0-9.]+ penalties=[0-9.]+ saturated=(n/a|[0-9.]+) return=[-0-9.]+$"
     assert [re.match(pat, ln).group(1) for ln in lines] == ["random", "ao-hover(los)", "ddpg"]
     assert re.match(pat, lines[2]).group(2) != "n/a"
+
+
+def test_channel_beam_head_is_the_models_rate_and_gain_on_its_channels():
+    """beam_head = "channel": given the true LoS channels of a slot (scaled by sqrt(P_max / sigma^2)), the
+    head's R^ is the environment's sum rate (Eq. 11, 17) and G^ its beampattern gain over sigma^2 (Eq. 14),
+    for the decoded beam of random actions; its gradient in the action flows; the critic trains and the
+    field stays out of the spec key at its default."""
+    from solvers.convex.slot import slot_from_scenario
+    from solvers.drl.nets import ChannelBeamHead
+    from solvers.drl.train import make_spec
+
+    sc = Scenario()
+    M, N, L = sc.M, sc.N, sc.L
+    slot = slot_from_scenario(sc, np.array([120.0, 200.0, sc.uav.altitude]))
+    k = math.sqrt(slot.p_max / slot.noise)
+    t = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.complex128)[None, None]  # noqa: E731
+    chans = [t(slot.h_bu.conj() * k), t(slot.h_ru.conj()), t(slot.H_br * k), t(slot.b.conj())]
+    head = ChannelBeamHead(1, 5, (M, N, L), [torch.Generator().manual_seed(0)], hidden=8, dtype=torch.float64)
+    head.channels = lambda s: (chans, torch.ones(1, 1), torch.full((1, 1), 0.1), torch.zeros(1, 1))
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        a = rng.uniform(-1, 1, 2 * M * N + L + 2)
+        W, th, _, _ = decode_action(a, M, N, L, slot.p_max, sc.uav.v_max)
+        at = torch.tensor(a[None, None], requires_grad=True)
+        R, G, *_ = head.terms(torch.zeros(1, 1, 5, dtype=torch.float64), at)
+        assert R.item() == pytest.approx(float(slot.rate(W, th)), rel=1e-9)
+        assert G.item() == pytest.approx(float(slot.gain(W, th)) / slot.noise, rel=1e-9)
+        (g,) = torch.autograd.grad(head(torch.zeros(1, 1, 5, dtype=torch.float64), at).sum(), at)
+        assert torch.isfinite(g).all() and g[..., : 2 * M * N + L].abs().sum() > 0 and g[..., -2:].abs().sum() == 0
+    hp = HParams().with_overrides({"beam_head": "channel", "hidden": 16})
+    critic = make_critic(2, 7, 2 * M * N + L + 2, [torch.Generator().manual_seed(s) for s in (0, 1)], hp, (M, N, L))
+    s, a = torch.randn(2, 64, 7), torch.rand(2, 64, 2 * M * N + L + 2) * 2 - 1
+    y = torch.randn(2, 64)
+    opt = torch.optim.Adam(critic.parameters(), lr=1e-2)
+    first = None
+    for _ in range(200):
+        loss = (critic.parts(s, a)[0] - y).pow(2).mean()
+        first = loss.item() if first is None else first
+        opt.zero_grad(), loss.backward(), opt.step()
+    assert loss.item() < 0.5 * first  # it fits (a random target on 64 points: a capacity check, not physics)
+    with pytest.raises(ValueError, match="needs critic = 'split'"):
+        make_critic(1, 7, 2 * M * N + L + 2, [torch.Generator()], hp.with_overrides({"critic": "mlp"}), (M, N, L))
+    assert make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "mlp"}).key() == make_spec("ddpg", 3, [0]).key()
+    assert make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "channel"}).key() != make_spec("ddpg", 3, [0]).key()

@@ -104,6 +104,10 @@ class HParams:
     """GDMDDPG / DDPG: TD3's clipped double-Q (Fujimoto et al. 2018): a second critic, both regress on
     y = r + gamma (1 - done) min(Q1', Q2')(s', mu'(s')), the actor follows Q1. False is the paper's one
     critic. (SAC always has twin critics.)"""
+    beam_head: Literal["mlp", "channel"] = "mlp"
+    """The split critic's beam head r^(s, a): "mlp" on the decoded action, or "channel", the beam reward's
+    own form (Eqs. 11, 14, 17) on channels a network learns from the state (nets.ChannelBeamHead): no
+    geometry is given, only the form of the reward."""
     actor_out: Literal["box", "structured"] = "structured"
     """(choice) How a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
     actor, the final clip for the diffusion chain) or "structured" (the beam's direction, phases and

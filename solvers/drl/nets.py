@@ -14,7 +14,7 @@ import torch
 from torch import Tensor, nn
 
 __all__ = ["BatchedLinear", "BatchedMLP", "batched_mlp", "sinusoidal_embedding", "Denoiser", "BoundDenoiser",
-           "MLPActor", "Critic", "GaussianActor", "ActionFeatures", "ActionHead", "SplitCritic", "make_critic"]
+           "MLPActor", "Critic", "GaussianActor", "ActionFeatures", "ActionHead", "ChannelBeamHead", "SplitCritic", "make_critic"]
 
 
 class BatchedLinear(nn.Module):
@@ -323,6 +323,72 @@ class ActionFeatures:
         return torch.cat([f * torch.cos(yaw), f * torch.sin(yaw), f], dim=-1)
 
 
+class ChannelBeamHead(nn.Module):
+    """r^(s, a) = alpha_R(s) R^ + alpha_G(s) 10 log10 G^ + beta(s): the slot's beam reward in the form of
+    Eqs. 11, 14 and 17, on channels learned as functions of the state (``HParams.beam_head = "channel"``).
+
+    A network of the state alone outputs, per agent and state, complex g (N, M), u (N, L), B (L, M) and
+    c (L) and the reals alpha_R, alpha_G (through softplus) and beta. With W the action's beam scaled to
+    unit Frobenius norm (the decoding's full power is absorbed into the learned channels, as is the noise
+    power) and v = exp(j theta), theta = pi (a + 1):
+        h~_n = g_n + sum_l u_nl v_l B_l            (Eq. 7's composite row, B in the place of H_br)
+        SINR_n = |h~_n w_n|^2 / (sum_{i != n} |h~_n w_i|^2 + 1),   R^ = sum_n log2(1 + SINR_n)
+        G^ = sum_n |(sum_l c_l v_l B_l) w_n|^2      (Eq. 14, c in the place of conj(b))
+    Nothing of the geometry is given: the channels are regressed, through this form, on the observed
+    beam reward. The form is the model's (MODEL.md), so the gradient in (W, theta) has the structure of
+    the true one wherever the learned channels fit. alpha and beta absorb the reward's weights and the
+    gap between the rate at a mean channel and the mean rate over the Rician draws. s (K, B, S), a
+    (K, B, 2 M N + L + 2) -> (K, B).
+    """
+
+    def __init__(self, K: int, obs_dim: int, layout: tuple[int, int, int], generators, hidden: int = 256,
+                 dtype=torch.float32, layer_norm: bool = False):
+        super().__init__()
+        self.M, self.N, self.L = (int(x) for x in layout)
+        if self.M * self.N * self.L == 0:
+            raise ValueError("beam_head = 'channel' needs an action with a beam (W and theta)")
+        M, N, L = self.M, self.N, self.L
+        self.shapes = ((N, M), (N, L), (L, M), (L,))  # g, u, B, c
+        self.n_complex = N * M + N * L + L * M + L
+        self.net = BatchedMLP(K, [obs_dim, hidden, hidden, 2 * self.n_complex + 3], generators, dtype, layer_norm)
+
+    def channels(self, s: Tensor) -> tuple[list[Tensor], Tensor, Tensor, Tensor]:
+        """([g, u, B, c] complex, alpha_R, alpha_G, beta) of the states s (K, B, S)."""
+        o = self.net(s)
+        n = self.n_complex
+        z = torch.complex(o[..., :n], o[..., n:2 * n])
+        out, i = [], 0
+        for shp in self.shapes:
+            size = math.prod(shp)
+            out.append(z[..., i:i + size].reshape(z.shape[:-1] + shp))
+            i += size
+        alpha_r = nn.functional.softplus(o[..., 2 * n] + 0.55)  # 1.0 at a zero output
+        alpha_g = 0.1 * nn.functional.softplus(o[..., 2 * n + 1] + 0.55)  # 0.1: eta2 per dB
+        return out, alpha_r, alpha_g, o[..., 2 * n + 2]
+
+    def terms(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """(R^, G^, alpha_R, alpha_G, beta), each (K, B)."""
+        M, N, L = self.M, self.N, self.L
+        mn = M * N
+        (g, u, B, c), alpha_r, alpha_g, beta = self.channels(s)
+        W = torch.complex(a[..., :mn], a[..., mn:2 * mn]).reshape(a.shape[:-1] + (M, N))
+        W = W / (W.abs().pow(2).sum((-2, -1), keepdim=True) + 1e-12).sqrt()
+        th = math.pi * (a[..., 2 * mn:2 * mn + L] + 1.0)
+        v = torch.polar(torch.ones_like(th), th)  # (K, B, L)
+        vB = v[..., :, None] * B  # (K, B, L, M): v_l B_l
+        Hc = g + u @ vB  # (K, B, N, M)
+        P = (Hc @ W).abs().pow(2)  # P[n, i] = |h~_n w_i|^2
+        sig = torch.diagonal(P, dim1=-2, dim2=-1)
+        R = torch.log2(1.0 + sig / (P.sum(-1) - sig + 1.0)).sum(-1)
+        cv = (c[..., None, :] @ vB)[..., 0, :]  # (K, B, M)
+        G = (cv[..., None, :] @ W)[..., 0, :].abs().pow(2).sum(-1)
+        return R, G, alpha_r, alpha_g, beta
+
+    def forward(self, s: Tensor, a: Tensor) -> Tensor:
+        R, G, alpha_r, alpha_g, beta = self.terms(s, a)
+        return alpha_r * R + alpha_g * 10.0 * torch.log10(G + 1e-6) + beta
+
+
 class SplitCritic(nn.Module):
     """Q(s, a) = r^(s, a) + C(s, a_flight): the slot's beam reward plus the value of the flight.
 
@@ -335,15 +401,24 @@ class SplitCritic(nn.Module):
     """
 
     def __init__(self, K: int, obs_dim: int, feats: ActionFeatures, generators, hidden: int = 256,
-                 dtype=torch.float32, layer_norm: bool = False):
+                 dtype=torch.float32, layer_norm: bool = False, beam_head: str = "mlp"):
         super().__init__()
         self.feats = feats
-        self.beam = BatchedMLP(K, [obs_dim + feats.dim, hidden, hidden, 1], generators, dtype, layer_norm)
+        if beam_head == "channel":  # the beam reward's own form on learned channels (ChannelBeamHead)
+            self.beam = ChannelBeamHead(K, obs_dim, (feats.M, feats.N, feats.L), generators, hidden, dtype, layer_norm)
+        elif beam_head == "mlp":
+            self.beam = BatchedMLP(K, [obs_dim + feats.dim, hidden, hidden, 1], generators, dtype, layer_norm)
+        else:
+            raise ValueError(f"beam_head must be 'mlp' or 'channel', got {beam_head!r}")
+        self.beam_head = beam_head
         self.flight = BatchedMLP(K, [obs_dim + feats.flight_dim, hidden, hidden, 1], generators, dtype, layer_norm)
 
     def parts(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
         """(r^(s, a), C(s, a_flight)), each (K, B)."""
-        rb = self.beam(torch.cat([s, self.feats(a)], dim=-1)).squeeze(-1)
+        if self.beam_head == "channel":
+            rb = self.beam(s, a)
+        else:
+            rb = self.beam(torch.cat([s, self.feats(a)], dim=-1)).squeeze(-1)
         c = self.flight(torch.cat([s, self.feats.flight(a)], dim=-1)).squeeze(-1)
         return rb, c
 
@@ -363,6 +438,9 @@ def make_critic(K: int, obs_dim: int, act_dim: int, generators, hp, layout, dtyp
     if feats.act_dim != act_dim:
         raise ValueError(f"action layout {tuple(layout)} has {feats.act_dim} entries, the action {act_dim}")
     if hp.critic == "split":
-        return SplitCritic(K, obs_dim, feats, generators, hp.hidden, dtype, layer_norm=hp.critic_layer_norm)
+        return SplitCritic(K, obs_dim, feats, generators, hp.hidden, dtype, layer_norm=hp.critic_layer_norm,
+                           beam_head=hp.beam_head)
+    if hp.beam_head != "mlp":
+        raise ValueError(f"beam_head = {hp.beam_head!r} needs critic = 'split', got critic = {hp.critic!r}")
     return Critic(K, obs_dim, act_dim, generators, hp.hidden, dtype, feats=None if feats.mode == "raw" else feats,
                   layer_norm=hp.critic_layer_norm)

@@ -151,6 +151,8 @@ class TrainSpec:
             d["hp"].pop("zeta_alpha")
         if not self.hp.twin_critic:  # added later: runs without it keep their keys
             d["hp"].pop("twin_critic")
+        if self.hp.beam_head == "mlp":  # the same
+            d["hp"].pop("beam_head")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
