@@ -273,3 +273,19 @@ def test_channel_beam_head_is_the_models_rate_and_gain_on_its_channels():
         make_critic(1, 7, 2 * M * N + L + 2, [torch.Generator()], hp.with_overrides({"critic": "mlp"}), (M, N, L))
     assert make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "mlp"}).key() == make_spec("ddpg", 3, [0]).key()
     assert make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "channel"}).key() != make_spec("ddpg", 3, [0]).key()
+
+
+@pytest.mark.parametrize("method", ["ddpg", "sac", "gdmddpg"])
+def test_every_learner_trains_and_reloads_with_the_channel_beam_head(method, tmp_path):
+    from solvers.drl.train import load_agent, make_spec, rollout, train
+
+    hp = {"beam_head": "channel", "learning_starts": 16, "batch_size": 8, "f_min": 10, "buffer_size": 200,
+          "hidden": 16}
+    spec = make_spec(method, 4, [0, 1], scenario_overrides={"horizon.slots": 8}, hp_overrides=hp, eval_every=0,
+                     eval_episodes=1)
+    res = train(spec, tmp_path, progress=False)
+    assert all(np.isfinite(r["critic_loss"]) for r in res["episodes"] if r["episode"] > 2)
+    spec2, agent = load_agent(tmp_path)
+    assert spec2.hp.beam_head == "channel" and spec2.key() == spec.key()
+    out = rollout(agent, spec2, seeds=[5, 6])
+    assert np.isfinite(out["reward"]).all()
