@@ -137,8 +137,9 @@ def _pre_squash_fn(agent) -> tuple[str, float, Callable] | None:
 
 def _rollouts(spec, agent, env_seeds: Sequence[Sequence[int]], pre_squash: bool = False) -> dict[str, Any]:
     """Greedy episodes, one per entry of env_seeds (K seeds each). Arrays (E, T, K, ...): obs, act,
-    reward, r_beam, rate, gain_db, energy, violation, position (the UAV after slot t's move); "raw" (E, T, K, A) the pre-squash values behind
-    act (None if not asked or not available), with "raw_kind" and "raw_threshold"."""
+    reward, r_beam, rate, gain_db, energy, violation, position (the UAV after slot t's move); "raw"
+    (E, T, K, A) the pre-squash values behind act (None if not asked or not available), with "raw_kind"
+    and "raw_threshold"."""
     from .train import make_env
 
     dt = resolve_dtype(spec.dtype)
@@ -278,7 +279,8 @@ def action_stats(spec, agent, episodes: int = 3, seeds: Sequence | None = None) 
     return {"saturated": sat.pop("overall"), "saturated_by_group": sat}
 
 
-def beam_gap(spec, ro: dict[str, Any], env_seeds: Sequence[Sequence[int]], every: int) -> list[dict | None]:
+def beam_gap(spec, ro: dict[str, Any], env_seeds: Sequence[Sequence[int]],
+             every: int) -> tuple[list[dict | None], dict[str, np.ndarray] | None]:
     """Section 5 of the module docstring, per agent: the greedy episodes' beam reward against ao-hover's
     per-slot solver with LoS knowledge (`solvers.convex.trajectories.solve_slot`), at every ``every``-th
     slot (t = 0, every, 2 every, ...). Each sampled slot is rebuilt from the episode's own draws
