@@ -664,38 +664,44 @@ def _drl(name: str, label: str, color: str, help: str, hp: Mapping[str, Any], sc
 
 
 _GDMDDPG = {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"}
+# (choice, issue 10) The GDMDDPG agent's presets on an action with a beam (DDPG and every diffusion variant)
+# set the split critic's beam head to the reward's own form on learned channels (HParams.beam_head,
+# nets.ChannelBeamHead): measured to learn faster than the MLP head at the converge budget (README). SAC
+# keeps the MLP head (not measured to help), and the flight-only hybrids have no beam for it to score.
+_CHANNEL = {"beam_head": "channel"}
 
 # The paper's Fig. 3/5 methods and the ones beyond it (issues 4, 6). As a table of presets:
 #
-# | method         | agent    | actor     | noise perturbation | replay  | reward weights zeta |
-# | -------------- | -------- | --------- | ------------------ | ------- | ------------------- |
-# | ddpg           | GDMDDPG  | mlp       | on (as the paper)  | uniform | scenario's          |
-# | sac            | SAC      | gaussian  | (entropy)          | uniform | scenario's          |
-# | gdm-ddpg       | GDMDDPG  | diffusion | off                | uniform | scenario's          |
-# | gdm-ddpg+np    | GDMDDPG  | diffusion | on                 | uniform | scenario's          |
-# | gdmddpg        | GDMDDPG  | diffusion | on                 | rper    | scenario's          |
-# | comm-only      | GDMDDPG  | diffusion | on                 | rper    | (1, 0, 0)           |
-# | sens-only      | GDMDDPG  | diffusion | on                 | rper    | (0, 1, 0)           |
-# | random         | none: uniform random actions (through the training loop)                   |
-# | hybrid-sac     | SAC flies (speed, yaw) only; the per-slot solver sets W, theta (LoS knowledge) |
-# | hybrid-gdmddpg | GDMDDPG likewise (beyond the paper, issue 4)                                    |
-# | gdmddpg-cond   | GDMDDPG  | diffusion | on                 | rper    | drawn, an input (*) |
+# | method         | agent    | actor     | noise perturbation | replay  | reward weights zeta | beam head |
+# | -------------- | -------- | --------- | ------------------ | ------- | ------------------- | --------- |
+# | ddpg           | GDMDDPG  | mlp       | on (as the paper)  | uniform | scenario's          | channel   |
+# | sac            | SAC      | gaussian  | (entropy)          | uniform | scenario's          | mlp       |
+# | gdm-ddpg       | GDMDDPG  | diffusion | off                | uniform | scenario's          | channel   |
+# | gdm-ddpg+np    | GDMDDPG  | diffusion | on                 | uniform | scenario's          | channel   |
+# | gdmddpg        | GDMDDPG  | diffusion | on                 | rper    | scenario's          | channel   |
+# | comm-only      | GDMDDPG  | diffusion | on                 | rper    | (1, 0, 0)           | channel   |
+# | sens-only      | GDMDDPG  | diffusion | on                 | rper    | (0, 1, 0)           | channel   |
+# | random         | none: uniform random actions (through the training loop)                               |
+# | hybrid-sac     | SAC flies (speed, yaw) only; the per-slot solver sets W, theta (LoS knowledge)             |
+# | hybrid-gdmddpg | GDMDDPG likewise (beyond the paper, issue 4)                                                |
+# | gdmddpg-cond   | GDMDDPG  | diffusion | on                 | rper    | drawn, an input (*) | channel   |
 #
 # (*) beyond the paper (issue 6): weight-conditioned, one training for every zeta; each episode draws
 # zeta ~ Dirichlet(hp.zeta_alpha) and the networks see it (`solvers.drl.conditioned`).
 for _m in [
     _drl("ddpg", "DDPG", "#1f77b4", "DDPG: MLP actor, noise perturbation, uniform replay",
-         {"algo": "gdmddpg", "actor": "mlp", "exploration_noise": True, "replay": "uniform"}),
+         {"algo": "gdmddpg", "actor": "mlp", "exploration_noise": True, "replay": "uniform", **_CHANNEL}),
     _drl("sac", "SAC", "#2ca02c", "SAC: Gaussian actor, entropy bonus, uniform replay",
          {"algo": "sac", "replay": "uniform"}),
     _drl("gdm-ddpg", "GDM-DDPG", "#9467bd", "diffusion actor, no noise perturbation, uniform replay",
-         {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": False, "replay": "uniform"}),
+         {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": False, "replay": "uniform", **_CHANNEL}),
     _drl("gdm-ddpg+np", "GDM-DDPG+NP", "#ff7f0e", "diffusion actor with noise perturbation, uniform replay",
-         {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "uniform"}),
-    _drl("gdmddpg", "GDMDDPG", "#d62728", "the paper's GDMDDPG: diffusion actor, noise perturbation, RPER", _GDMDDPG),
-    _drl("comm-only", "Comm.-only", "#8c564b", "GDMDDPG with zeta = (1, 0, 0): communication only", _GDMDDPG,
-         scenario={"reward.zeta": [1.0, 0.0, 0.0]}),
-    _drl("sens-only", "Sens.-only", "#e377c2", "GDMDDPG with zeta = (0, 1, 0): sensing only", _GDMDDPG,
+         {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "uniform", **_CHANNEL}),
+    _drl("gdmddpg", "GDMDDPG", "#d62728", "the paper's GDMDDPG: diffusion actor, noise perturbation, RPER",
+         {**_GDMDDPG, **_CHANNEL}),
+    _drl("comm-only", "Comm.-only", "#8c564b", "GDMDDPG with zeta = (1, 0, 0): communication only",
+         {**_GDMDDPG, **_CHANNEL}, scenario={"reward.zeta": [1.0, 0.0, 0.0]}),
+    _drl("sens-only", "Sens.-only", "#e377c2", "GDMDDPG with zeta = (0, 1, 0): sensing only", {**_GDMDDPG, **_CHANNEL},
          scenario={"reward.zeta": [0.0, 1.0, 0.0]}),
     _drl("random", "Random", "#7f7f7f", "uniform random actions (no networks; run through the training loop)", {},
          learns=False, policy=_random_policy),
@@ -704,7 +710,7 @@ for _m in [
     _drl("hybrid-gdmddpg", "Hybrid-GDMDDPG", "#b8860b", "GDMDDPG flies (speed, yaw); the per-slot solver sets "
          "W, theta with LoS knowledge", _GDMDDPG, spec={"action_mode": "flight", "knowledge": "los"}),
     _drl("gdmddpg-cond", "GDMDDPG-cond.", "#ff1493", "weight-conditioned GDMDDPG: one agent per seed answers "
-         "every zeta", _GDMDDPG, spec={"conditioning": "zeta"}),
+         "every zeta", {**_GDMDDPG, **_CHANNEL}, spec={"conditioning": "zeta"}),
     Method("ao-hover", "convex", "AO-hover", "#17becf", episodic(_convex_episode), marker="^", linestyle="--",
            help="per-slot AO beamforming, flying to the best hover point", knowledge=True, extra={"flight": "hover"},
            code=("solvers.convex.trajectories", "solvers.convex.bounds")),

@@ -1,6 +1,7 @@
 """What the learners' fixes of issue 10 compute: the critic's decoded view of the action, the split
 critic's targets, the structured action head, and the reward terms the environment reports."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -235,9 +236,10 @@ def test_channel_beam_head_is_the_models_rate_and_gain_on_its_channels():
     """beam_head = "channel": given the true LoS channels of a slot (scaled by sqrt(P_max / sigma^2)), the
     head's R^ is the environment's sum rate (Eq. 11, 17) and G^ its beampattern gain over sigma^2 (Eq. 14),
     for the decoded beam of random actions; its gradient in the action flows; the critic trains and the
-    field stays out of the spec key at its default."""
+    field stays out of the spec key at "mlp" (so runs from before it keep their keys)."""
     from solvers.convex.slot import slot_from_scenario
     from solvers.drl.nets import ChannelBeamHead
+    from solvers.drl.spec import TrainSpec
     from solvers.drl.train import make_spec
 
     sc = Scenario()
@@ -269,10 +271,20 @@ def test_channel_beam_head_is_the_models_rate_and_gain_on_its_channels():
         first = loss.item() if first is None else first
         opt.zero_grad(), loss.backward(), opt.step()
     assert loss.item() < 0.5 * first  # it fits (a random target on 64 points: a capacity check, not physics)
-    with pytest.raises(ValueError, match="needs critic = 'split'"):
-        make_critic(1, 7, 2 * M * N + L + 2, [torch.Generator()], hp.with_overrides({"critic": "mlp"}), (M, N, L))
-    assert make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "mlp"}).key() == make_spec("ddpg", 3, [0]).key()
-    assert make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "channel"}).key() != make_spec("ddpg", 3, [0]).key()
+    assert hp.with_overrides({"critic": "mlp"}).beam_head == "mlp"  # the paper's one critic has no beam head
+    with pytest.raises(ValueError, match="needs critic = 'split'"):  # and one built by hand is refused
+        make_critic(1, 7, 2 * M * N + L + 2, [torch.Generator()], dataclasses.replace(hp, critic="mlp"), (M, N, L))
+    # the MLP head keeps the key runs had before beam_head existed; "channel" (ddpg's preset) gets its own
+    assert make_spec("sac", 3, [0], hp_overrides={"beam_head": "mlp"}).key() == make_spec("sac", 3, [0]).key()
+    assert make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "channel"}).key() == make_spec("ddpg", 3, [0]).key()
+    old = make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "mlp"})
+    d = old.to_dict()
+    d["hp"].pop("beam_head")  # a spec.json written before the field: reads back as the MLP head, same key
+    assert TrainSpec.from_dict(d).key() == old.key() != make_spec("ddpg", 3, [0]).key()
+    # the paper's one critic has no beam head: a preset's (or anyone's) "channel" becomes "mlp" there
+    paper = make_spec("ddpg", 3, [0], hp_overrides={"critic": "mlp"})
+    assert paper.hp.beam_head == "mlp" and paper.key() == make_spec(
+        "ddpg", 3, [0], hp_overrides={"critic": "mlp", "beam_head": "mlp"}).key()
 
 
 @pytest.mark.parametrize("method", ["ddpg", "sac", "gdmddpg"])

@@ -131,11 +131,18 @@ def test_every_hyperparameter_has_a_doc_and_the_fields_are_unchanged():
         typing.Literal["gdmddpg", "sac"], "gdmddpg", int, 100_000)
     # the spec keys (the cache keys of every DRL run) of the code before the docs: the keys that
     # checkpoints written before checkpoint_every left the key hold (`key(legacy=True)`), and the keys now
-    specs = [make_spec(m, 3, [0, 1]) for m in ("random", "ddpg", "sac", "gdmddpg", "gdmddpg-cond", "hybrid-sac")]
+    # (with beam_head = "mlp", the HParams default: the presets' channel head came later, see below)
+    methods = ("random", "ddpg", "sac", "gdmddpg", "gdmddpg-cond", "hybrid-sac")
+    specs = [make_spec(m, 3, [0, 1], hp_overrides={"beam_head": "mlp"}) for m in methods]
     assert [s.key(legacy=True) for s in specs] == ["b3a55640546f393b", "37391030505084d6", "89024f99d3657e25",
                                                    "5700e7b7b2978f1b", "2ccdf363d0cb396c", "038384227e7437d0"]
     assert [s.key() for s in specs] == ["b710284cc70e0dda", "5baf8f25f00c38c2", "18d19e69aedc7f4a",
                                         "cd4ef797c29b866c", "9eb5c124aac11180", "2196d98ae13b2447"]
+    # the presets as they are: DDPG's and GDMDDPG's (and the conditioned one's) beam_head = "channel" gives
+    # them new keys; random, SAC and the hybrid keep theirs
+    specs = [make_spec(m, 3, [0, 1]) for m in methods]
+    assert [s.key() for s in specs] == ["b710284cc70e0dda", "bcf2cdfe96c8d9f0", "18d19e69aedc7f4a",
+                                        "faaf8b8185dcee02", "27f077b6ae759d08", "2196d98ae13b2447"]
 
 
 def test_hp_help_table_lists_name_type_default_doc():

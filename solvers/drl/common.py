@@ -107,7 +107,9 @@ class HParams:
     beam_head: Literal["mlp", "channel"] = "mlp"
     """The split critic's beam head r^(s, a): "mlp" on the decoded action, or "channel", the beam reward's
     own form (Eqs. 11, 14, 17) on channels a network learns from the state (nets.ChannelBeamHead): no
-    geometry is given, only the form of the reward."""
+    geometry is given, only the form of the reward. (choice) The presets of DDPG and every GDMDDPG variant
+    with a beam set "channel"; SAC and the flight-only hybrids keep "mlp". With critic = "mlp" (the paper's
+    one critic, which has no beam head) it is "mlp" whatever is asked (`with_overrides`)."""
     actor_out: Literal["box", "structured"] = "structured"
     """(choice) How a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
     actor, the final clip for the diffusion chain) or "structured" (the beam's direction, phases and
@@ -128,6 +130,8 @@ class HParams:
                 raise ConfigError(f"{prefix}.{k}", v, _unknown_name(k))
             vals[k] = coerce(f"{prefix}.{k}", v, hints[k])
         out = dataclasses.replace(self, **vals)
+        if out.critic != "split" and out.beam_head != "mlp":  # the beam head is the split critic's
+            out = dataclasses.replace(out, beam_head="mlp")
         out.validate(prefix)
         return out
 
