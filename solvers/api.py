@@ -664,10 +664,10 @@ def _drl(name: str, label: str, color: str, help: str, hp: Mapping[str, Any], sc
 
 
 _GDMDDPG = {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"}
-# (choice, issue 10) The GDMDDPG agent's presets on an action with a beam (DDPG and every diffusion variant)
-# set the split critic's beam head to the reward's own form on learned channels (HParams.beam_head,
-# nets.ChannelBeamHead): measured to learn faster than the MLP head at the converge budget (README). SAC
-# keeps the MLP head (not measured to help), and the flight-only hybrids have no beam for it to score.
+# (choice, issue 10) Every preset on an action with a beam (DDPG, SAC and every GDMDDPG variant) sets the
+# split critic's beam head to the reward's own form on learned channels (HParams.beam_head,
+# nets.ChannelBeamHead): measured to learn faster than the MLP head at the converge budget (README). The
+# flight-only hybrids have no beam for it to score and keep HParams' MLP head.
 _CHANNEL = {"beam_head": "channel"}
 
 # The paper's Fig. 3/5 methods and the ones beyond it (issues 4, 6). As a table of presets:
@@ -675,7 +675,7 @@ _CHANNEL = {"beam_head": "channel"}
 # | method         | agent    | actor     | noise perturbation | replay  | reward weights zeta | beam head |
 # | -------------- | -------- | --------- | ------------------ | ------- | ------------------- | --------- |
 # | ddpg           | GDMDDPG  | mlp       | on (as the paper)  | uniform | scenario's          | channel   |
-# | sac            | SAC      | gaussian  | (entropy)          | uniform | scenario's          | mlp       |
+# | sac            | SAC      | gaussian  | (entropy)          | uniform | scenario's          | channel   |
 # | gdm-ddpg       | GDMDDPG  | diffusion | off                | uniform | scenario's          | channel   |
 # | gdm-ddpg+np    | GDMDDPG  | diffusion | on                 | uniform | scenario's          | channel   |
 # | gdmddpg        | GDMDDPG  | diffusion | on                 | rper    | scenario's          | channel   |
@@ -692,7 +692,7 @@ for _m in [
     _drl("ddpg", "DDPG", "#1f77b4", "DDPG: MLP actor, noise perturbation, uniform replay",
          {"algo": "gdmddpg", "actor": "mlp", "exploration_noise": True, "replay": "uniform", **_CHANNEL}),
     _drl("sac", "SAC", "#2ca02c", "SAC: Gaussian actor, entropy bonus, uniform replay",
-         {"algo": "sac", "replay": "uniform"}),
+         {"algo": "sac", "replay": "uniform", **_CHANNEL}),
     _drl("gdm-ddpg", "GDM-DDPG", "#9467bd", "diffusion actor, no noise perturbation, uniform replay",
          {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": False, "replay": "uniform", **_CHANNEL}),
     _drl("gdm-ddpg+np", "GDM-DDPG+NP", "#ff7f0e", "diffusion actor with noise perturbation, uniform replay",

@@ -100,11 +100,11 @@ def test_presets_are_the_papers_methods():
     assert preset("gdmddpg")["hp"]["replay"] == "rper" and preset("gdm-ddpg")["hp"]["exploration_noise"] is False
     assert preset("comm-only")["scenario"] == {"reward.zeta": [1.0, 0.0, 0.0]}
     assert preset("sens-only")["scenario"] == {"reward.zeta": [0.0, 1.0, 0.0]}
-    # (choice, issue 10) the GDMDDPG agent's beam presets use the channel beam head; SAC and the
-    # flight-only hybrids (no beam to score) keep HParams' MLP head
+    # (choice, issue 10) every preset with a beam uses the channel beam head; the flight-only hybrids
+    # (no beam to score) keep HParams' MLP head
     heads = {m: make_spec(m, 1, [0]).hp.beam_head for m in PRESETS if m != "random"}
     assert heads == {"ddpg": "channel", "gdm-ddpg": "channel", "gdm-ddpg+np": "channel", "gdmddpg": "channel",
-                     "comm-only": "channel", "sens-only": "channel", "gdmddpg-cond": "channel", "sac": "mlp",
+                     "comm-only": "channel", "sens-only": "channel", "gdmddpg-cond": "channel", "sac": "channel",
                      "hybrid-sac": "mlp", "hybrid-gdmddpg": "mlp"}
     with pytest.raises(KeyError):
         preset("td3")

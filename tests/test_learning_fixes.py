@@ -275,7 +275,8 @@ def test_channel_beam_head_is_the_models_rate_and_gain_on_its_channels():
     with pytest.raises(ValueError, match="needs critic = 'split'"):  # and one built by hand is refused
         make_critic(1, 7, 2 * M * N + L + 2, [torch.Generator()], dataclasses.replace(hp, critic="mlp"), (M, N, L))
     # the MLP head keeps the key runs had before beam_head existed; "channel" (ddpg's preset) gets its own
-    assert make_spec("sac", 3, [0], hp_overrides={"beam_head": "mlp"}).key() == make_spec("sac", 3, [0]).key()
+    assert make_spec("hybrid-sac", 3, [0], hp_overrides={"beam_head": "mlp"}).key() == make_spec(
+        "hybrid-sac", 3, [0]).key()
     assert make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "channel"}).key() == make_spec("ddpg", 3, [0]).key()
     old = make_spec("ddpg", 3, [0], hp_overrides={"beam_head": "mlp"})
     d = old.to_dict()

@@ -138,10 +138,10 @@ def test_every_hyperparameter_has_a_doc_and_the_fields_are_unchanged():
                                                    "5700e7b7b2978f1b", "2ccdf363d0cb396c", "038384227e7437d0"]
     assert [s.key() for s in specs] == ["b710284cc70e0dda", "5baf8f25f00c38c2", "18d19e69aedc7f4a",
                                         "cd4ef797c29b866c", "9eb5c124aac11180", "2196d98ae13b2447"]
-    # the presets as they are: DDPG's and GDMDDPG's (and the conditioned one's) beam_head = "channel" gives
-    # them new keys; random, SAC and the hybrid keep theirs
+    # the presets as they are: beam_head = "channel" (DDPG, SAC, GDMDDPG, the conditioned one) gives them
+    # new keys; random and the flight-only hybrid keep theirs
     specs = [make_spec(m, 3, [0, 1]) for m in methods]
-    assert [s.key() for s in specs] == ["b710284cc70e0dda", "bcf2cdfe96c8d9f0", "18d19e69aedc7f4a",
+    assert [s.key() for s in specs] == ["b710284cc70e0dda", "bcf2cdfe96c8d9f0", "cb2b961552817f11",
                                         "faaf8b8185dcee02", "27f077b6ae759d08", "2196d98ae13b2447"]
 
 

@@ -107,8 +107,8 @@ class HParams:
     beam_head: Literal["mlp", "channel"] = "mlp"
     """The split critic's beam head r^(s, a): "mlp" on the decoded action, or "channel", the beam reward's
     own form (Eqs. 11, 14, 17) on channels a network learns from the state (nets.ChannelBeamHead): no
-    geometry is given, only the form of the reward. (choice) The presets of DDPG and every GDMDDPG variant
-    with a beam set "channel"; SAC and the flight-only hybrids keep "mlp". With critic = "mlp" (the paper's
+    geometry is given, only the form of the reward. (choice) The presets of DDPG, SAC and every GDMDDPG
+    variant with a beam set "channel"; the flight-only hybrids keep "mlp". With critic = "mlp" (the paper's
     one critic, which has no beam head) it is "mlp" whatever is asked (`with_overrides`)."""
     actor_out: Literal["box", "structured"] = "structured"
     """(choice) How a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
