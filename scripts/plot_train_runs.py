@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from moisac.atomic import atomic_write
 from moisac.runner.plots import METRIC_LABELS, WIDTHS, _rc
 from moisac.runner.results import ci95
 from solvers import api
@@ -53,12 +54,12 @@ def main(argv: list[str] | None = None) -> int:
             if not (d / f).is_file():
                 print(f"plot_train_runs: {d}: no {f}", file=sys.stderr)
                 return 2
+    runs, refs = [_load(d) for d in a.runs], [_load(d) for d in a.ref]
     plt = _rc()
     fig, axes = plt.subplots(1, len(PANELS), figsize=(WIDTHS["double"], 2.2))
     for ax, m in zip(axes, PANELS):
         shown: list[float] = []  # the means and reference lines: the axis limits (a 3-seed band can be wide)
-        for run in a.runs:
-            method, T, df = _load(run)
+        for method, T, df in runs:
             rec = api.method(method)
             ep = np.sort(df["episode"].unique())
             Y = [df[df["episode"] == e][m].to_numpy() for e in ep]
@@ -68,8 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             shown += [mean.min(), mean.max()]
             ax.plot(x, mean, color=rec.color, linestyle=rec.linestyle, label=f"{rec.label} ({df['seed'].nunique()} seeds)")
             ax.fill_between(x, mean - ci, mean + ci, color=rec.color, alpha=0.15, linewidth=0)
-        for ref in a.ref:
-            method, T, df = _load(ref)
+        for method, T, df in refs:
             rec = api.method(method)
             last = df[df["episode"] == df["episode"].max()]
             shown.append(last[m].mean())
@@ -82,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     fig.legend(h, lab, loc="lower center", ncol=4, bbox_to_anchor=(0.5, 1.0), frameon=False)
     fig.tight_layout()
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    for suf in (".png", ".pdf"):
-        fig.savefig(a.out.with_suffix(suf), dpi=300)
+    for suf, fmt in ((".png", "png"), (".pdf", "pdf")):  # atomic, as the study figures (moisac.runner.plots)
+        atomic_write(a.out.with_suffix(suf), lambda f: fig.savefig(f, format=fmt, dpi=300))
         print(a.out.with_suffix(suf))
     return 0
 
