@@ -234,8 +234,14 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
                     help="training slots per agent (default: the converge profile's 200000)")
     lr.add_argument("--horizon", type=int, default=100, help="slots per episode T (default 100)")
     lr.add_argument("--eval-episodes", type=int, default=5, help="evaluation episodes per seed (default 5)")
-    lr.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE", help="hyperparameter override (repeatable)")
-    lr.add_argument("--out", default=None, help="keep the run directories here (default: a temporary folder)")
+    lr.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
+                    help="hyperparameter override (repeatable), over the converge profile's hidden=64 batch_size=64")
+    lr.add_argument("--out", default=None,
+                    help="keep the run directories here (default: a temporary folder); a killed run resumes from it")
+    lr.add_argument("--workers", type=_at_least_one, default=1,
+                    help="methods trained at once, one process each (default 1: one after another)")
+    lr.add_argument("--eval-every", type=int, default=0,
+                    help="also evaluate every N episodes, for each run's eval.csv curve (default 0: at the end only)")
     lr.set_defaults(func=_cmd_learn)
     s = sub.add_parser("sac-vs-sb3", help="this project's SAC against Stable-Baselines3's SAC, same budget")
     s.add_argument("--episodes", type=int, default=60, help="training episodes per seed (default 60)")
@@ -245,13 +251,24 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
                                         {"horizon.slots": a.slots}))
 
 
+def _at_least_one(text: str) -> int:
+    """argparse type: an integer >= 1 (a bad value is a usage error, exit status 2)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
 def _cmd_learn(args: argparse.Namespace) -> int:
     from .cli import parse_overrides
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     budget = {"slots": args.slots} if args.slots else {}  # default: the converge profile's
     _call("learn", methods, args.seeds, horizon=args.horizon, eval_episodes=args.eval_episodes,
-          hp=parse_overrides(args.hp), out=args.out, **budget)
+          hp=parse_overrides(args.hp), out=args.out, workers=args.workers, eval_every=args.eval_every, **budget)
     return 0
 
 

@@ -11,9 +11,12 @@ fraction of the greedy policy's action entries at +-1, `solvers.drl.diagnose.act
 random policy and the per-slot convex baseline with LoS knowledge (``ao-hover``, what the DRL state
 implies about the channel) are measured in the same run, on the same episodes.
 
-The default budget is the converge profile's (`CONVERGE_SLOTS` training slots of T = 100 per agent,
-as ``studies/*.toml [profiles.converge]``); on a 2-core CPU that is hours per method, so ``--slots``
-sets a smaller one. Nothing here asserts anything: it prints what it measures.
+The defaults are the converge profile's (``studies/profiles.toml [converge]``): `CONVERGE_SLOTS`
+training slots of T = 100 per agent and its hyperparameters `CONVERGE_HP` (networks 64 wide, batch 64;
+``hp`` is merged over them). On a 2-core CPU that is hours per method, so ``--slots`` sets a smaller
+budget and ``workers`` trains the methods in that many processes at once (the lines are printed in the
+same order either way; each job is the same, so the numbers do not depend on ``workers``). With ``out``
+kept, a killed run resumes from its checkpoints. Nothing here asserts anything: it prints what it measures.
 """
 
 from __future__ import annotations
@@ -25,9 +28,10 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["run", "CONVERGE_SLOTS"]
+__all__ = ["run", "CONVERGE_SLOTS", "CONVERGE_HP"]
 
 CONVERGE_SLOTS = 200_000  # the converge profile: training slots per agent (issue 10)
+CONVERGE_HP = {"hidden": 64, "batch_size": 64}  # the converge profile's hp (a test checks profiles.toml agrees)
 
 
 def _line(name: str, rows: list[dict], saturated: float | None) -> str:
@@ -37,37 +41,62 @@ def _line(name: str, rows: list[dict], saturated: float | None) -> str:
             f"penalties={m['penalties']:.2f} saturated={sat} return={m['return']:.1f}")
 
 
-def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon: int = 100,
-        eval_episodes: int = 5, hp: dict | None = None, out: str | None = None, device: str = "cpu") -> list[str]:
-    """Train and evaluate each method; print and return the lines (see the module docstring)."""
-    from moisac.scenario import Scenario
-
+def _measure(name: str, knowledge: str, sc, seed_list: tuple[int, ...], episodes: int, hp: dict,
+             eval_episodes: int, eval_every: int, out: Path, device: str, progress: bool) -> tuple[list[dict], float | None, float]:
+    """Train (or evaluate) one method's job into `out`: its evaluation rows, saturation and wall-clock."""
     from solvers import api
 
     from .diagnose import action_stats
     from .train import load_agent
 
+    t0 = time.perf_counter()
+    learns = api.method(name).learns  # random runs one episode of the loop; the baselines do not train
+    job = api.Job(method=name, scenarios=(sc,) * len(seed_list), seeds=seed_list,
+                  episodes=episodes if learns else 1, hp=dict(hp), eval_episodes=eval_episodes,
+                  eval_every=eval_every if learns else 0, knowledge=knowledge, device=device)
+    res = api.run(job, out, progress=progress)
+    sat = None
+    if learns:
+        spec, agent = load_agent(out, device=device)
+        sat = action_stats(spec, agent, episodes=1)["saturated"]
+    return res.eval, sat, time.perf_counter() - t0
+
+
+def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon: int = 100,
+        eval_episodes: int = 5, hp: dict | None = None, out: str | None = None, device: str = "cpu",
+        workers: int = 1, eval_every: int = 0) -> list[str]:
+    """Train and evaluate each method; print and return the lines (see the module docstring).
+
+    hp: overrides merged over `CONVERGE_HP`; workers: methods trained at once, in separate processes;
+    eval_every: also evaluate every that many episodes (the run's eval.csv curve; 0: only at the end)."""
+    from moisac.scenario import Scenario
+
     sc = Scenario().with_overrides({"horizon.slots": int(horizon)})
     episodes = max(1, int(slots) // int(horizon))
     seed_list = tuple(range(int(seeds)))
+    hp = {**CONVERGE_HP, **(hp or {})}
     root = Path(out) if out else Path(tempfile.mkdtemp(prefix="moisac-learn-"))
     print(f"bench learn: default scenario, T = {horizon}, {episodes} episodes ({episodes * horizon} training slots) "
-          f"per agent, {len(seed_list)} seeds, {eval_episodes} evaluation episodes per seed; runs in {root}")
+          f"per agent, {len(seed_list)} seeds, {eval_episodes} evaluation episodes per seed, hp {hp}, "
+          f"{workers} worker(s); runs in {root}", flush=True)
+    todo = [("random", "full"), ("ao-hover", "los"), *[(m, "full") for m in methods]]
+    args = [(name, knowledge, sc, seed_list, episodes, hp, eval_episodes, eval_every, root / name, device)
+            for name, knowledge in todo]
+    if workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(_measure, *a, False) for a in args]
+            results = [f.result() for f in futures]
+    else:
+        results = None
     lines = []
-    for name, knowledge in [("random", "full"), ("ao-hover", "los"), *[(m, "full") for m in methods]]:
-        t0 = time.perf_counter()
-        learns = api.method(name).learns  # random runs one episode of the loop; the baselines do not train
-        job = api.Job(method=name, scenarios=(sc,) * len(seed_list), seeds=seed_list,
-                      episodes=episodes if learns else 1, hp=dict(hp or {}),
-                      eval_episodes=eval_episodes, knowledge=knowledge, device=device)
-        res = api.run(job, root / name, progress=True)
-        sat = None
-        if learns:
-            spec, agent = load_agent(root / name, device=device)
-            sat = action_stats(spec, agent, episodes=1)["saturated"]
+    for k, (name, _) in enumerate(todo):
+        rows, sat, wall = results[k] if results is not None else _measure(*args[k], True)
         label = "ao-hover(los)" if name == "ao-hover" else name
-        line = _line(label, res.eval, sat)
+        line = _line(label, rows, sat)
         print(line, flush=True)
-        print(f"  ({label}: {time.perf_counter() - t0:.0f} s wall-clock)", flush=True)
+        print(f"  ({label}: {wall:.0f} s wall-clock)", flush=True)
         lines.append(line)
     return lines
