@@ -232,6 +232,35 @@ def test_bench_learn_prints_one_line_per_method(capsys):
     assert re.match(pat, lines[2]).group(2) != "n/a"
 
 
+def test_bench_learn_defaults_are_the_converge_profile():
+    """`bench learn`'s defaults are what studies/profiles.toml [converge] trains: its training slots per agent
+    (episodes x T) and its hp (a run of the bench is a run of the profile, not a differently sized agent)."""
+    import tomllib
+    from pathlib import Path
+
+    from solvers.drl.learn_bench import CONVERGE_HP, CONVERGE_SLOTS
+
+    conv = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "profiles.toml").read_text())["converge"]
+    assert conv["run"]["episodes"] * conv["scenario"]["horizon.slots"] == CONVERGE_SLOTS
+    assert conv["hp"] == CONVERGE_HP
+
+
+def test_bench_learn_workers_print_the_same_lines(capsys):
+    """--workers 2 trains the methods in separate processes: the same jobs, so the same lines, in order."""
+    from moisac.bench import main
+
+    argv = ["learn", "--methods", "ddpg", "--seeds", "1", "--slots", "24", "--horizon", "4", "--eval-episodes", "1",
+            "--hp", "hidden=8", "--hp", "learning_starts=8", "--hp", "batch_size=4"]
+    got = []
+    for extra in ([], ["--workers", "2"]):
+        assert main(argv + extra) == 0
+        got.append([ln for ln in capsys.readouterr().out.splitlines() if "rate=" in ln])
+    assert len(got[0]) == 3 and got[0] == got[1]
+    with pytest.raises(SystemExit) as e:
+        main(argv + ["--workers", "0"])
+    assert e.value.code == 2
+
+
 def test_channel_beam_head_is_the_models_rate_and_gain_on_its_channels():
     """beam_head = "channel": given the true LoS channels of a slot (scaled by sqrt(P_max / sigma^2)), the
     head's R^ is the environment's sum rate (Eq. 11, 17) and G^ its beampattern gain over sigma^2 (Eq. 14),
