@@ -238,9 +238,9 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
                     help="hyperparameter override (repeatable), over the converge profile's hidden=64 batch_size=64")
     lr.add_argument("--out", default=None,
                     help="keep the run directories here (default: a temporary folder); a killed run resumes from it")
-    lr.add_argument("--workers", type=_at_least_one, default=1,
+    lr.add_argument("--workers", type=_int_at_least(1), default=1,
                     help="methods trained at once, one process each (default 1: one after another)")
-    lr.add_argument("--eval-every", type=int, default=0,
+    lr.add_argument("--eval-every", type=_int_at_least(0), default=0,
                     help="also evaluate every N episodes, for each run's eval.csv curve (default 0: at the end only)")
     lr.set_defaults(func=_cmd_learn)
     s = sub.add_parser("sac-vs-sb3", help="this project's SAC against Stable-Baselines3's SAC, same budget")
@@ -251,15 +251,17 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
                                         {"horizon.slots": a.slots}))
 
 
-def _at_least_one(text: str) -> int:
-    """argparse type: an integer >= 1 (a bad value is a usage error, exit status 2)."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
+def _int_at_least(low: int) -> Callable[[str], int]:
+    """argparse type: an integer >= `low` (a bad value is a usage error, exit status 2)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {v}")
+        return v
+    return parse
 
 
 def _cmd_learn(args: argparse.Namespace) -> int:

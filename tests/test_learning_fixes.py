@@ -256,9 +256,10 @@ def test_bench_learn_workers_print_the_same_lines(capsys):
         assert main(argv + extra) == 0
         got.append([ln for ln in capsys.readouterr().out.splitlines() if "rate=" in ln])
     assert len(got[0]) == 3 and got[0] == got[1]
-    with pytest.raises(SystemExit) as e:
-        main(argv + ["--workers", "0"])
-    assert e.value.code == 2
+    for bad in (["--workers", "0"], ["--eval-every", "-1"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv + bad)
+        assert e.value.code == 2
 
 
 def test_channel_beam_head_is_the_models_rate_and_gain_on_its_channels():
