@@ -5,8 +5,8 @@ confidence interval over seeds; `fronts` and `pareto_table` are the multi-object
 vectors, hypervolume and expected utility per method, with what each method cost).
 """
 
-from .runner.results import (ci95, costs, curves, eval_curves, fronts, load, pareto_table, summarize, to_csv,
-                             trajectories)
+from .runner.results import (ci95, costs, curves, eval_curves, eval_table, fronts, load, pareto_table, summarize,
+                             to_csv, trajectories)
 
-__all__ = ["load", "curves", "eval_curves", "trajectories", "fronts", "pareto_table", "costs", "summarize", "ci95",
-           "to_csv"]
+__all__ = ["load", "curves", "eval_curves", "eval_table", "trajectories", "fronts", "pareto_table", "costs",
+           "summarize", "ci95", "to_csv"]

@@ -531,3 +531,35 @@ def test_the_repository_studies_share_their_profiles():
         st = load_study(f)
         assert {"quick", "paper", "converge"} <= set(st.profiles), f
         assert "episodes = 4500" not in f.read_text() and "hidden = 64" not in f.read_text(), f
+
+
+def test_table_eval_curve_is_the_learning_curve(tmp_path, capsys):
+    """`study table --eval-curve`: the evaluations during training, per method and episode, with the training
+    slots (episode x T) beside them; equal to the mean of the runs' own eval_curve rows. A profile that does
+    not evaluate during training is a usage error (exit 2) naming the field."""
+    import pandas as pd
+
+    import moisac.results
+
+    f = write(tmp_path, BASE.replace("episodes = 2\n", "episodes = 4\neval_every = 2\n"))
+    cache = tmp_path / "c"
+    assert main(["study", "run", str(f), "--cache", str(cache), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["study", "table", str(f), "--cache", str(cache), "--eval-curve", "--csv", str(tmp_path / "e.csv")]) == 0
+    t = pd.read_csv(tmp_path / "e.csv")
+    assert set(t["method"]) == {"ddpg"}  # only the methods that train have a learning curve
+    assert sorted(set(t["episode"])) == [2, 4] and (t["slots"] == 3 * t["episode"]).all() and (t["n"] == 2).all()
+    assert len(t) == 2 * 2  # two power levels x two evaluations
+    runs = moisac.results.eval_table(f, cache=cache, runs=True)
+    row = t[(t["episode"] == 4) & (t["scenario.bs.power_dbm"] == 30)].iloc[0]
+    by_hand = [r["rate"] for d in sorted((cache / "runs").iterdir())
+               for res in [json.loads((d / "result.json").read_text())] if res["method"] == "ddpg"
+               and dict(res["point"])["scenario.bs.power_dbm"] == 30
+               for r in res["eval_curve"] if r["episode"] == 4]
+    assert len(by_hand) == 2 and row["rate"] == pytest.approx(np.mean(by_hand))
+    assert len(runs) == 2 * 2 * 2 and set(runs["slots"]) == {6, 12}
+    g = write(tmp_path, BASE, name="noeval")
+    r = subprocess.run([sys.executable, "-m", "moisac", "study", "table", str(g), "--cache", str(cache),
+                        "--eval-curve"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 2 and "run.eval_every" in r.stderr and "noeval.toml" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -76,6 +76,10 @@ def add_parsers(sub) -> None:
     _common(tb)
     tb.add_argument("--csv", default=None, metavar="PATH", help="also write the table as CSV")
     tb.add_argument("--runs", action="store_true", help="one row per run instead of the summary")
+    tb.add_argument("--eval-curve", action="store_true",
+                    help="the learning curve instead of the final evaluation: the greedy evaluations during training "
+                         "(every run.eval_every episodes), mean and 95%% CI over seeds per method, sweep point and "
+                         "episode, with the training slots (episode x T) beside them")
     tb.add_argument("--stale", action="store_true", help=_STALE)
     tb.set_defaults(func=_cmd_table)
 
@@ -218,6 +222,9 @@ def _cmd_table(args) -> int:
     p = plan_study(spec, args.cache)
     for path in p.cache.broken.values():
         print(f"moisac: warning: {path}: a done run whose result does not parse; left out", file=sys.stderr)
+    if args.eval_curve and not spec.run.get("eval_every"):
+        raise ConfigError("run.eval_every", spec.run.get("eval_every"), "an integer > 0 for --eval-curve (this "
+                          "profile evaluates only after training)", source=f"{args.file} [profile {spec.profile}]")
     df = load(spec, cache=args.cache, stale=args.stale)
     n, have = len(p.unique), len(set(df["key"])) if len(df) else 0
     if have < n:
@@ -225,10 +232,15 @@ def _cmd_table(args) -> int:
               f"{f' --cache {args.cache}' if args.cache else ''}`", file=sys.stderr)
     if not have:
         return 1  # nothing to tabulate (as `study plot`): no empty table, no header-only CSV
-    table = df if args.runs else summarize(df, metrics=spec.metrics)
+    if args.eval_curve:
+        from .results import eval_table
+
+        table = eval_table(spec, cache=args.cache, stale=args.stale, runs=args.runs)
+    else:
+        table = df if args.runs else summarize(df, metrics=spec.metrics)
     with pd.option_context("display.width", 200, "display.max_columns", 50, "display.max_rows", 500):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-        if spec.plot["kind"] == "pareto" and not args.runs:
+        if spec.plot["kind"] == "pareto" and not args.runs and not args.eval_curve:
             from .results import pareto_table
 
             print("\nPareto analysis (solvers.pareto: shared normalisation, reference point 1.1 of the nadir; "

@@ -26,7 +26,7 @@ from solvers import api
 from .schema import METRICS, Spec, load_study
 from .study import plan_study, stale_index
 
-__all__ = ["load", "curves", "eval_curves", "trajectories", "fronts", "pareto_table", "costs", "summarize",
+__all__ = ["load", "curves", "eval_curves", "eval_table", "trajectories", "fronts", "pareto_table", "costs", "summarize",
            "ci95", "to_csv", "resolve_spec"]
 
 CURVE_METRICS = ("return", "rate", "gain_db", "energy", "penalties", "critic_loss", "actor_loss")
@@ -87,6 +87,20 @@ def eval_curves(study: str | Path | Spec, profile: str = "quick", cache: str | P
                 stale: bool = False) -> pd.DataFrame:
     """Evaluations during training (every run.eval_every episodes): one row per (run, evaluation)."""
     return _long(resolve_spec(study, profile), cache, "eval_curve", METRICS, stale)
+
+
+def eval_table(study: str | Path | Spec, profile: str = "quick", cache: str | Path | None = None,
+               stale: bool = False, runs: bool = False) -> pd.DataFrame:
+    """The learning curve as a table: the evaluations during training (`eval_curves`), with ``slots`` (the
+    training slots before the evaluation: episode x T of the run's scenario), summarised per method,
+    sweep point and episode (mean, 95% CI and n over seeds; `runs`: one row per run and evaluation)."""
+    spec = resolve_spec(study, profile)
+    c = eval_curves(spec, cache=cache, stale=stale)
+    T = {r.key: r.scenario.horizon.slots for r in plan_study(spec, cache).runs}
+    c.insert(c.columns.get_loc("episode") + 1, "slots", [e * T[k] for e, k in zip(c["episode"], c["key"])])
+    if runs or c.empty:
+        return c
+    return summarize(c, by=["method", *spec.sweep_keys, "episode", "slots"], metrics=spec.metrics)
 
 
 def trajectories(study: str | Path | Spec, profile: str = "quick", cache: str | Path | None = None,
