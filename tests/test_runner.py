@@ -563,3 +563,33 @@ def test_table_eval_curve_is_the_learning_curve(tmp_path, capsys):
                         "--eval-curve"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2 and "run.eval_every" in r.stderr and "noeval.toml" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_the_committed_converge_caches_are_runs_of_their_study():
+    """paper_figs/converge_cache/<study>/runs/ keeps the converge-profile results the README cites. Each run
+    there is intact (its folder name is the hash of its config.json, its `done` marker and result.json name
+    it, its final evaluation is finite) and is a run of that study's converge profile: its config, the code
+    version aside, is one the runner plans for `--profile converge` (so `--stale` finds it if the solver
+    code has changed since)."""
+    from moisac.runner.expand import base_key, run_key
+
+    root = ROOT / "paper_figs" / "converge_cache"
+    caches = sorted(d for d in root.iterdir() if d.is_dir()) if root.is_dir() else []
+    if not caches:
+        pytest.skip("no committed converge cache")
+    for cache in caches:
+        spec = load_study(ROOT / "studies" / f"{cache.name}.toml").spec("converge")
+        planned = {r.base_key: r for r in plan_study(spec, cache).runs}
+        runs = sorted((cache / "runs").iterdir())
+        assert runs, cache
+        for d in runs:
+            cfg = json.loads((d / "config.json").read_text())
+            res = json.loads((d / "result.json").read_text())
+            assert run_key(cfg) == d.name == res["key"] == (d / "done").read_text().strip(), d
+            r = planned.get(base_key(cfg))
+            assert r is not None, f"{d}: not a run of {cache.name} --profile converge"
+            assert (res["method"], res["seed"]) == (r.method, r.seed), d
+            assert all(math.isfinite(res["eval"][m]) for m in ("rate", "gain_db", "energy", "return")), d
+            if spec.run["eval_every"] and r.episodes:
+                assert [e["episode"] for e in res["eval_curve"]] == list(
+                    range(spec.run["eval_every"], r.episodes + 1, spec.run["eval_every"])), d
