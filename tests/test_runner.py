@@ -593,3 +593,20 @@ def test_the_committed_converge_caches_are_runs_of_their_study():
             if spec.run["eval_every"] and r.episodes:
                 assert [e["episode"] for e in res["eval_curve"]] == list(
                     range(spec.run["eval_every"], r.episodes + 1, spec.run["eval_every"])), d
+
+
+def test_run_methods_computes_only_those_with_the_whole_profiles_keys(tmp_path, capsys):
+    f = write(tmp_path, BASE)
+    cache = tmp_path / "c"
+    assert main(["study", "run", str(f), "--cache", str(cache), "--methods", "sensing-optimal", "--quiet"]) == 0
+    capsys.readouterr()
+    whole = plan_study(load_study(f).spec("quick"), cache)
+    done = {r.key for r in whole.done}
+    assert done and done == {r.key for r in whole.unique if r.method == "sensing-optimal"}
+    assert {d.name for d in (cache / "runs").iterdir()} == done
+    assert main(["study", "run", str(f), "--cache", str(cache), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"{len(done)} done" in out and "ddpg" in out and "sensing-optimal " not in out
+    assert main(["study", "run", str(f), "--cache", str(cache), "--methods", "ddpg,sac", "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "--methods" in err and "Traceback" not in err and "ddpg, sensing-optimal" in err

@@ -58,6 +58,9 @@ def add_parsers(sub) -> None:
     _common(r)
     _exec(r)
     r.add_argument("--dry-run", action="store_true", help="validate and list the runs and jobs; start nothing")
+    r.add_argument("--methods", default=None, metavar="NAME[,NAME]",
+                   help="compute only these of the profile's methods (comma-separated); the run keys do not "
+                        "change, so a later run of the whole profile reuses what this one computed")
     r.set_defaults(func=_cmd_run)
     st = ss.add_parser("status", help="done and pending runs of a study", description="Done / pending runs per method.")
     st.add_argument("file", metavar="FILE", help=_FILE)
@@ -123,9 +126,23 @@ def _describe(spec, cache_root=None, workers: int = 1) -> tuple[object, list]:
     return p, group(p.pending, spec.run["max_agents"], workers)
 
 
+def _only_methods(spec, methods: str | None):
+    """The spec restricted to the comma-separated ``methods`` (`study run --methods`)."""
+    if methods is None:
+        return spec
+    import dataclasses
+
+    names = tuple(dict.fromkeys(m.strip() for m in methods.split(",") if m.strip()))
+    unknown = [m for m in names if m not in spec.methods]
+    if not names or unknown:
+        raise ConfigError("--methods", methods,
+                          f"methods of {spec.path} [{spec.profile}]: {', '.join(spec.methods)}")
+    return dataclasses.replace(spec, methods=tuple(m for m in spec.methods if m in names))
+
+
 def _cmd_run(args) -> int:
     _check_exec(args)
-    spec = _spec(args)
+    spec = _only_methods(_spec(args), args.methods)
     if args.dry_run:
         p, plans = _describe(spec, args.cache, args.workers)
         print(f"{spec.name} [{spec.profile}]: {len(p.runs)} runs ({len(p.unique)} distinct), {len(p.done)} done, "
