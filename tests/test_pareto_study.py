@@ -81,6 +81,22 @@ def test_grouping_one_search_per_seed_and_one_conditioned_job(tmp_path):
     assert len(cond) == 1 and len(cond[0].runs) == 6  # 3 weights x 2 seeds in one job: 2 agents trained
 
 
+def test_max_agents_cuts_a_conditioned_method_by_trained_agent_never_through_one(tmp_path):
+    """run.max_agents counts the agents a job trains: a weight-conditioned agent answers every weight of
+    its seed, so its runs stay in one job (a cut through them would train that agent twice), while a
+    per-weight method is cut run by run."""
+    spec = load_study(write(tmp_path, STUDY.replace("seeds = [0, 1]", "seeds = [0, 1, 2]"))).spec("quick")
+    runs = expand(spec)
+    for max_agents in (1, 2):
+        cond = [p for p in group(runs, max_agents, 1) if p.method == "gdmddpg-cond"]
+        seeds = [sorted({r.seed for r in p.runs}) for p in cond]
+        assert seeds == ([[0], [1], [2]] if max_agents == 1 else [[0, 1], [2]])
+        assert all(len(p.runs) == 3 * len(s) for p, s in zip(cond, seeds))  # every weight of each seed
+        assert sorted(r.key for p in cond for r in p.runs) == sorted(r.key for r in runs if r.method == "gdmddpg-cond")
+        ddpg = [p for p in group(runs, max_agents, 1) if p.method == "ddpg"]
+        assert [len(p.runs) for p in ddpg] == [max_agents] * (9 // max_agents) + ([9 % max_agents] if 9 % max_agents else [])
+
+
 @pytest.fixture(scope="module")
 def done_study(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("pareto")

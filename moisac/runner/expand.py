@@ -261,11 +261,28 @@ def shape_key(r: Run) -> tuple:
             r.knowledge, r.trajectory, opts)
 
 
+def _unit_chunks(members: list[Run], max_agents: int) -> list[list[Run]]:
+    """Jobs of a weight-conditioned method (`Method.answers_all_weights`): one agent, trained once,
+    answers every run of its unit (scenario with zeta neutralised, seed), so `max_agents` counts
+    trained agents and a unit is never split across jobs (a split would train its agent twice)."""
+    units: list[tuple[Scenario, int]] = []
+    runs_of: list[list[Run]] = []
+    for r in members:
+        u = (r.scenario.with_overrides({"reward.zeta": list(api._NEUTRAL_ZETA)}), r.seed)
+        if u not in units:
+            units.append(u)
+            runs_of.append([])
+        runs_of[units.index(u)].append(r)
+    size = max_agents or len(units)
+    return [sum(runs_of[j:j + size], []) for j in range(0, len(units), size)]
+
+
 def group(runs: list[Run], max_agents: int = 0, workers: int = 1) -> list[JobPlan]:
     """Batched jobs of the given runs, in order of first appearance (`Method.batching`).
 
     Runs of a method batched as "agents" (DRL) with one shape key form one job (K agents), cut into
-    jobs of at most `max_agents` agents when it is set. Methods batched as "spread" (those that do not
+    jobs of at most `max_agents` agents when it is set (for a weight-conditioned method, at most
+    `max_agents` trained agents, each with all of its runs). Methods batched as "spread" (those that do not
     learn) gain nothing from a batch (the api evaluates their runs one after another), so their groups
     are cut into `workers` balanced jobs to keep every worker busy; their numbers do not depend on the
     cut. A method batched as "seed" (an NSGA search serves every weight of one seed) is grouped per
@@ -276,15 +293,18 @@ def group(runs: list[Run], max_agents: int = 0, workers: int = 1) -> list[JobPla
         groups.setdefault(shape_key(r) + ((r.seed,) if per_seed else ()), []).append(r)
     plans = []
     for members in groups.values():
-        batching = api.method(members[0].method).batching
-        if batching == "agents":
-            size = max_agents or len(members)
-        elif batching == "seed":
-            size = len(members)
+        m = api.method(members[0].method)
+        if m.batching == "agents" and m.answers_all_weights:
+            chunks = _unit_chunks(members, max_agents)
         else:
-            size = -(-len(members) // max(1, workers))
-        for i in range(0, len(members), size):
-            chunk = tuple(members[i:i + size])
+            if m.batching == "agents":
+                size = max_agents or len(members)
+            elif m.batching == "seed":
+                size = len(members)
+            else:
+                size = -(-len(members) // max(1, workers))
+            chunks = [members[i:i + size] for i in range(0, len(members), size)]
+        for chunk in map(tuple, chunks):
             key = hashlib.sha256(",".join(r.key for r in chunk).encode()).hexdigest()[:16]
             plans.append(JobPlan(chunk[0].method, chunk[0].family, chunk, key))
     return plans
