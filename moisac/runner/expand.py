@@ -263,18 +263,15 @@ def shape_key(r: Run) -> tuple:
 
 def _unit_chunks(members: list[Run], max_agents: int) -> list[list[Run]]:
     """Jobs of a weight-conditioned method (`Method.answers_all_weights`): one agent, trained once,
-    answers every run of its unit (scenario with zeta neutralised, seed), so `max_agents` counts
-    trained agents and a unit is never split across jobs (a split would train its agent twice)."""
-    units: list[tuple[Scenario, int]] = []
-    runs_of: list[list[Run]] = []
-    for r in members:
-        u = (r.scenario.with_overrides({"reward.zeta": list(api._NEUTRAL_ZETA)}), r.seed)
-        if u not in units:
-            units.append(u)
-            runs_of.append([])
-        runs_of[units.index(u)].append(r)
-    size = max_agents or len(units)
-    return [sum(runs_of[j:j + size], []) for j in range(0, len(units), size)]
+    answers every run of its training unit (`api.units`: scenario with zeta neutralised, seed), so
+    `max_agents` counts trained agents and a unit is never split across jobs (a split would train its
+    agent twice)."""
+    found, of = api.units(JobPlan(members[0].method, members[0].family, tuple(members), "").job())
+    runs_of: list[list[Run]] = [[] for _ in found]
+    for r, u in zip(members, of):
+        runs_of[u].append(r)
+    size = max_agents or len(found)
+    return [sum(runs_of[j:j + size], []) for j in range(0, len(found), size)]
 
 
 def group(runs: list[Run], max_agents: int = 0, workers: int = 1) -> list[JobPlan]:
