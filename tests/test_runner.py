@@ -610,3 +610,26 @@ def test_run_methods_computes_only_those_with_the_whole_profiles_keys(tmp_path, 
     assert main(["study", "run", str(f), "--cache", str(cache), "--methods", "ddpg,sac", "--dry-run"]) == 2
     err = capsys.readouterr().err
     assert "--methods" in err and "Traceback" not in err and "ddpg, sensing-optimal" in err
+
+
+def test_run_jobs_computes_only_the_named_jobs_and_rejects_an_unknown_key(tmp_path, capsys):
+    f = write(tmp_path, BASE)
+    cache = tmp_path / "c"
+    spec = load_study(f).spec("quick")
+    plans = group(plan_study(spec, cache).pending, spec.run["max_agents"], 1)
+    assert len(plans) >= 2
+    pick = next(jp for jp in plans if jp.method == "sensing-optimal")
+    other = next(jp for jp in plans if jp is not pick)
+    assert main(["study", "run", str(f), "--cache", str(cache), "--dry-run", "--jobs", pick.key]) == 0
+    out = capsys.readouterr().out
+    assert f"job {pick.key}" in out and sum(line.lstrip().startswith("job ") for line in out.splitlines()) == 1
+    assert main(["study", "run", str(f), "--cache", str(cache), "--jobs", pick.key, "--quiet"]) == 0
+    capsys.readouterr()
+    after = plan_study(spec, cache)
+    assert {r.key for r in after.done} == {r.key for r in pick.runs}
+    # a key that is not a pending job (a typo, or a job now done) is a clear error, exit 2, nothing computed
+    for bad in ("deadbeefdeadbeef", pick.key):
+        assert main(["study", "run", str(f), "--cache", str(cache), "--jobs", bad, "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert "--jobs" in err and "Traceback" not in err and other.key in err and f"{pick.key}," not in err
+    assert {d.name for d in (cache / "runs").iterdir()} == {r.key for r in pick.runs}

@@ -61,6 +61,10 @@ def add_parsers(sub) -> None:
     r.add_argument("--methods", default=None, metavar="NAME[,NAME]",
                    help="compute only these of the profile's methods (comma-separated); the run keys do not "
                         "change, so a later run of the whole profile reuses what this one computed")
+    r.add_argument("--jobs", default=None, metavar="KEY[,KEY]",
+                   help="compute only these batched jobs (comma-separated job keys, as `--dry-run` lists them "
+                        "with the same --workers and --methods): a long study in pieces that each fit a session "
+                        "or a machine; the run keys do not change")
     r.set_defaults(func=_cmd_run)
     st = ss.add_parser("status", help="done and pending runs of a study", description="Done / pending runs per method.")
     st.add_argument("file", metavar="FILE", help=_FILE)
@@ -140,11 +144,29 @@ def _only_methods(spec, methods: str | None):
     return dataclasses.replace(spec, methods=tuple(m for m in spec.methods if m in names))
 
 
+def _only_jobs(spec, args) -> frozenset[str] | None:
+    """The job keys of `study run --jobs`, each checked against the pending jobs of `spec`."""
+    if args.jobs is None:
+        return None
+    keys = frozenset(k.strip() for k in args.jobs.split(",") if k.strip())
+    pending = [jp.key for jp in _describe(spec, args.cache, args.workers)[1]]
+    unknown = sorted(keys - set(pending))
+    if not keys or unknown:
+        listed = ", ".join(pending) if pending else "none: every run is done"
+        raise ConfigError("--jobs", args.jobs,
+                          f"keys of the jobs still to compute in {spec.path} [{spec.profile}] with --workers "
+                          f"{args.workers} (`study run --dry-run` lists them): {listed}")
+    return keys
+
+
 def _cmd_run(args) -> int:
     _check_exec(args)
     spec = _only_methods(_spec(args), args.methods)
+    jobs = _only_jobs(spec, args)
     if args.dry_run:
         p, plans = _describe(spec, args.cache, args.workers)
+        if jobs is not None:
+            plans = [jp for jp in plans if jp.key in jobs]
         print(f"{spec.name} [{spec.profile}]: {len(p.runs)} runs ({len(p.unique)} distinct), {len(p.done)} done, "
               f"{len(p.pending)} to compute in {len(plans)} batched job(s); cache {p.cache.root}")
         from solvers import api
@@ -162,17 +184,17 @@ def _cmd_run(args) -> int:
                 pt = ", ".join(f"{k}={v}" for k, v in r.point)
                 print(f"      run {r.key}  seed={r.seed}" + (f"  {pt}" if pt else ""))
         return 0
-    return _run_one(spec, args.cache, args)
+    return _run_one(spec, args.cache, args, jobs)
 
 
-def _run_one(spec, cache, args) -> int:
+def _run_one(spec, cache, args, jobs=None) -> int:
     import time
 
     from .study import run_study
 
     t0 = time.time()
     s = run_study(spec, cache, workers=args.workers, backend=args.backend, address=args.address,
-                  device=args.device, progress=not args.quiet)
+                  device=args.device, progress=not args.quiet, jobs=jobs)
     other = f", {s.elsewhere} computed by another runner" if s.elsewhere else ""
     print(f"{spec.name} [{spec.profile}]: {s.total} runs: {s.cached} cached, {s.recovered} recovered, "
           f"{s.computed} computed in {s.jobs} job(s){other}, {len(s.failed)} job(s) failed "

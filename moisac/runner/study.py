@@ -13,7 +13,7 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Collection
 
 from .cache import Cache
 from .expand import JobPlan, Run, expand, group, unique
@@ -122,8 +122,10 @@ def _recover(cache: Cache, by_key: dict[str, Run], job_key: str) -> int:
 
 def run_study(spec: Spec, cache_root: str | Path | None = None, workers: int = 1, backend: str = "local",
               address: str | None = None, device: str = "cpu", progress: bool = True,
-              on_job: Callable[[JobPlan], None] | None = None, executor=None) -> RunSummary:
-    """Compute every run of `spec` that is not done yet (see the module docstring).
+              on_job: Callable[[JobPlan], None] | None = None, executor=None,
+              jobs: Collection[str] | None = None) -> RunSummary:
+    """Compute every run of `spec` that is not done yet (see the module docstring); with `jobs` (job keys,
+    `JobPlan.key`), only the runs of those batched jobs (`study run --jobs`).
 
     Jobs are locked (`Cache.lock`): a job another runner holds is skipped at first, then waited for
     once this runner's other jobs are done; its runs are then read from the cache (``elsewhere``), or
@@ -154,9 +156,12 @@ def run_study(spec: Spec, cache_root: str | Path | None = None, workers: int = 1
                 summary.recovered += _materialize(cache, by_key, data, d.name)
     pending = [r for r in p.pending if not cache.done(r.key)]
     plans = group(pending, spec.run["max_agents"], workers)
+    if jobs is not None:
+        plans = [jp for jp in plans if jp.key in jobs]
     if not plans:
         return summary
-    bar = tqdm(total=summary.total, initial=summary.total - len(pending), unit="run",
+    left = sum(len(jp.runs) for jp in plans)  # of `pending`: fewer when only some jobs are asked for
+    bar = tqdm(total=summary.total - len(pending) + left, initial=summary.total - len(pending), unit="run",
                desc=f"{spec.name} [{spec.profile}]", disable=not progress, file=sys.stderr)
     claimed: list[tuple[JobPlan, Any]] = []  # (job, its lock) in the order handed to the executor
     skipped: list[JobPlan] = []
