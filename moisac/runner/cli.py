@@ -64,7 +64,8 @@ def add_parsers(sub) -> None:
     r.add_argument("--jobs", default=None, metavar="KEY[,KEY]",
                    help="compute only these batched jobs (comma-separated job keys, as `--dry-run` lists them "
                         "with the same --workers and --methods): a long study in pieces that each fit a session "
-                        "or a machine; the run keys do not change")
+                        "or a machine; the run keys do not change (the keys of a method that does not learn are re-cut over "
+                        "its pending runs, so take them from a fresh --dry-run)")
     r.set_defaults(func=_cmd_run)
     st = ss.add_parser("status", help="done and pending runs of a study", description="Done / pending runs per method.")
     st.add_argument("file", metavar="FILE", help=_FILE)
