@@ -589,7 +589,9 @@ def test_the_committed_converge_caches_are_runs_of_their_study():
             r = planned.get(base_key(cfg))
             assert r is not None, f"{d}: not a run of {cache.name} --profile converge"
             assert (res["method"], res["seed"]) == (r.method, r.seed), d
-            assert all(math.isfinite(res["eval"][m]) for m in ("rate", "gain_db", "energy", "return")), d
+            assert all(math.isfinite(res["eval"][m]) for m in ("rate", "gain_db", "energy")), d
+            # a reference search's row is a front point picked for the weight, not an episode: no return
+            assert math.isfinite(res["eval"]["return"]) != (api.method(r.method).family == "reference"), d
             if spec.run["eval_every"] and r.episodes:
                 assert [e["episode"] for e in res["eval_curve"]] == list(
                     range(spec.run["eval_every"], r.episodes + 1, spec.run["eval_every"])), d
