@@ -633,5 +633,6 @@ def test_run_jobs_computes_only_the_named_jobs_and_rejects_an_unknown_key(tmp_pa
     for bad in ("deadbeefdeadbeef", pick.key):
         assert main(["study", "run", str(f), "--cache", str(cache), "--jobs", bad, "--quiet"]) == 2
         err = capsys.readouterr().err
-        assert "--jobs" in err and "Traceback" not in err and other.key in err and f"{pick.key}," not in err
+        listed = err.split("lists them): ")[1].split(", got ")[0].split(", ")
+        assert "--jobs" in err and "Traceback" not in err and other.key in listed and pick.key not in listed
     assert {d.name for d in (cache / "runs").iterdir()} == {r.key for r in pick.runs}
