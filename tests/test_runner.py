@@ -636,3 +636,31 @@ def test_run_jobs_computes_only_the_named_jobs_and_rejects_an_unknown_key(tmp_pa
         listed = err.split("lists them): ")[1].split(", got ")[0].split(", ")
         assert "--jobs" in err and "Traceback" not in err and other.key in listed and pick.key not in listed
     assert {d.name for d in (cache / "runs").iterdir()} == {r.key for r in pick.runs}
+
+
+def test_run_max_agents_recuts_the_jobs_and_keeps_the_run_keys(tmp_path, capsys):
+    f = write(tmp_path, BASE)
+    cache = tmp_path / "c"
+    spec = load_study(f).spec("quick")
+    pending = plan_study(spec, cache).pending
+    whole = [jp for jp in group(pending, spec.run["max_agents"], 1) if jp.method == "ddpg"]
+    assert len(whole) == 1 and len(whole[0].runs) == 4  # 2 seeds x 2 powers in one batched job
+    assert main(["study", "run", str(f), "--cache", str(cache), "--dry-run", "--max-agents", "1"]) == 0
+    out = capsys.readouterr().out
+    jobs = [line.split() for line in out.splitlines() if line.lstrip().startswith("job ")]
+    ddpg = [j for j in jobs if j[2] == "ddpg"]
+    assert len(ddpg) == 4 and all(j[3] == "K=1" for j in ddpg)
+    listed = {line.split()[1] for line in out.splitlines() if line.lstrip().startswith("run ")}
+    assert {r.key for r in whole[0].runs} <= listed  # the same runs, cut into four jobs
+    one = ddpg[0][1]
+    assert one not in {jp.key for jp in whole}
+    # the job key of a K = 1 job is only known with the same --max-agents
+    assert main(["study", "run", str(f), "--cache", str(cache), "--jobs", one, "--quiet"]) == 2
+    assert "max_agents 0" in capsys.readouterr().err
+    assert main(["study", "run", str(f), "--cache", str(cache), "--jobs", one, "--max-agents", "1", "--quiet"]) == 0
+    capsys.readouterr()
+    assert len(plan_study(spec, cache).done) == 1
+    for bad in ("0", "-2"):
+        assert main(["study", "run", str(f), "--cache", str(cache), "--dry-run", "--max-agents", bad]) == 2
+        err = capsys.readouterr().err
+        assert "--max-agents" in err and "Traceback" not in err

@@ -66,6 +66,11 @@ def add_parsers(sub) -> None:
                         "with the same --workers and --methods): a long study in pieces that each fit a session "
                         "or a machine; the run keys do not change (the keys of a method that does not learn are re-cut over "
                         "its pending runs, so take them from a fresh --dry-run)")
+    r.add_argument("--max-agents", type=int, default=None, metavar="N",
+                   help="at most N agents per batched DRL job, overriding the profile's run.max_agents (which is "
+                        "not part of a run's key, so the runs and their keys do not change, only how they are cut "
+                        "into jobs): smaller jobs to fit a session; --jobs takes the keys --dry-run lists with the "
+                        "same --max-agents")
     r.set_defaults(func=_cmd_run)
     st = ss.add_parser("status", help="done and pending runs of a study", description="Done / pending runs per method.")
     st.add_argument("file", metavar="FILE", help=_FILE)
@@ -145,6 +150,17 @@ def _only_methods(spec, methods: str | None):
     return dataclasses.replace(spec, methods=tuple(m for m in spec.methods if m in names))
 
 
+def _max_agents(spec, n: int | None):
+    """The spec with run.max_agents set to ``n`` (`study run --max-agents`); the run keys do not change."""
+    if n is None:
+        return spec
+    if n < 1:
+        raise ConfigError("--max-agents", n, "an integer >= 1")
+    import dataclasses
+
+    return dataclasses.replace(spec, run={**spec.run, "max_agents": n})
+
+
 def _only_jobs(spec, args) -> frozenset[str] | None:
     """The job keys of `study run --jobs`, each checked against the pending jobs of `spec`."""
     if args.jobs is None:
@@ -156,13 +172,13 @@ def _only_jobs(spec, args) -> frozenset[str] | None:
         listed = ", ".join(pending) if pending else "none: every run is done"
         raise ConfigError("--jobs", args.jobs,
                           f"keys of the jobs still to compute in {spec.path} [{spec.profile}] with --workers "
-                          f"{args.workers} (`study run --dry-run` lists them): {listed}")
+                          f"{args.workers} and max_agents {spec.run['max_agents']} (`study run --dry-run` lists them): {listed}")
     return keys
 
 
 def _cmd_run(args) -> int:
     _check_exec(args)
-    spec = _only_methods(_spec(args), args.methods)
+    spec = _max_agents(_only_methods(_spec(args), args.methods), args.max_agents)
     jobs = _only_jobs(spec, args)
     if args.dry_run:
         p, plans = _describe(spec, args.cache, args.workers)
