@@ -63,7 +63,7 @@ def add_parsers(sub) -> None:
                         "change, so a later run of the whole profile reuses what this one computed")
     r.add_argument("--jobs", default=None, metavar="KEY[,KEY]",
                    help="compute only these batched jobs (comma-separated job keys, as `--dry-run` lists them "
-                        "with the same --workers and --methods): a long study in pieces that each fit a session "
+                        "with the same --workers, --methods and --max-agents): a long study in pieces that each fit a session "
                         "or a machine; the run keys do not change (the keys of a method that does not learn are re-cut over "
                         "its pending runs, so take them from a fresh --dry-run)")
     r.add_argument("--max-agents", type=int, default=None, metavar="N",
