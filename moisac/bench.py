@@ -1,7 +1,8 @@
 """Benchmarks: ``python -m moisac.bench <what>``. They print numbers; they assert nothing about time.
 
-Subcommands (each one a function registered in `_COMMANDS`): ``physics`` (below), ``train`` (ms per
-agent-update, fraction of the fp32 matmul peak, cost of K agents; `solvers.drl.bench`), ``convex``
+Subcommands (each one a function registered in `_COMMANDS`): ``physics`` (below), ``train`` (agent-slots/s
+of the real training loop at K = 1, 16, 64, the product's update path beside the baseline, with FLOPs
+and the fraction of the fp32 matmul peak; `solvers.drl.bench`), ``convex``
 (ms per slot of each per-slot solver, cached vs fresh problems; `solvers.convex.bench`),
 ``paper-cost`` (one paper-profile training run, extrapolated from measured episodes),
 ``learn`` (do the DRL agents learn the task: rate, G, energy, penalties, saturation and return
@@ -210,11 +211,14 @@ def _add_physics(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_solvers(sub: argparse._SubParsersAction) -> None:
-    t = sub.add_parser("train", help="DRL update cost: ms per agent-update, %% of matmul peak, K-agent scaling")
-    t.add_argument("--method", default="gdmddpg", choices=["gdmddpg", "ddpg", "sac"])
-    t.add_argument("--K", type=int, nargs="+", default=[1, 4, 16], help="agent counts (default 1 4 16)")
-    t.add_argument("--seconds", type=float, default=2.0, help="timed seconds per measurement (default 2)")
-    t.set_defaults(func=lambda a: _call("train", a.method, tuple(a.K), a.seconds))
+    t = sub.add_parser("train", help="the real training loop's agent-slots/s at K = 1, 16, 64, against the baseline "
+                                     "update path, with FLOPs and the fraction of the matmul peak")
+    t.add_argument("--methods", default="ddpg,sac,gdmddpg", help="comma-separated DRL methods (default ddpg,sac,gdmddpg)")
+    t.add_argument("--K", type=_int_at_least(1), nargs="+", default=[1, 16, 64], help="agent counts (default 1 16 64)")
+    t.add_argument("--episodes", type=_int_at_least(1), default=2,
+                   help="timed episodes of T = 100 per measurement, after 2 warm-up episodes (default 2; 1 at K >= 64)")
+    t.set_defaults(func=lambda a: _call("train", tuple(m.strip() for m in a.methods.split(",") if m.strip()),
+                                        tuple(a.K), a.episodes))
     pc = sub.add_parser("paper-cost", help="cost of one paper-profile training run (4500 episodes of T = 100)")
     pc.add_argument("--methods", nargs="+", default=["gdmddpg", "ddpg", "sac"])
     pc.add_argument("--K", type=int, nargs="+", default=[1, 4])

@@ -37,6 +37,9 @@ from .schema import Spec
 __all__ = ["Run", "JobPlan", "expand", "group", "code_version", "code_files", "run_key", "base_key", "FORMAT"]
 
 FORMAT = 1  # the layout of a run's result; bump when it changes
+# Options fields that set how a run's numbers are computed, not which (as the device): left out of the
+# key. `solvers.drl.common.KEYLESS_HP` for "hp" (a test checks they agree; read here without torch).
+KEYLESS = {"hp": ("update",)}
 
 _ROOT = Path(__file__).resolve().parents[2]
 _PACKAGES = ("moisac", "solvers")  # the repository's code; anything else imported is a dependency
@@ -196,8 +199,8 @@ def resolve_run(spec: Spec, method: str, point: dict[str, Any], seed: int) -> Ru
                            "eval_episodes": spec.run["eval_episodes"], "trajectory": spec.run["trajectory"]}
     if m.trains:
         cfg.update(episodes=spec.run["episodes"], eval_every=spec.run["eval_every"])
-    if opts is not None:
-        cfg[m.options.name] = opts
+    if opts is not None:  # less the fields that set how a run's numbers are computed, not which (HParams.update)
+        cfg[m.options.name] = {k: v for k, v in opts.items() if k not in KEYLESS.get(m.options.name, ())}
     if m.knowledge:
         cfg["knowledge"] = knowledge
     text = _canonical(cfg)

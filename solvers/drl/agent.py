@@ -14,7 +14,7 @@ from torch import Tensor
 
 from solvers.heuristic import RandomPolicy
 
-from .common import make_generators, resolve_dtype
+from .common import COMPILE_MIN_UPDATES, make_generators, resolve_dtype
 from .gdmddpg import GDMDDPG
 from .replay import Batch
 from .sac import SAC
@@ -22,7 +22,7 @@ from .sac import SAC
 if TYPE_CHECKING:
     from .spec import TrainSpec
 
-__all__ = ["Agent", "RandomAgent", "make_agent", "WARMUP_STREAM", "EVAL_STREAM_SEED"]
+__all__ = ["Agent", "RandomAgent", "make_agent", "compiles", "WARMUP_STREAM", "EVAL_STREAM_SEED"]
 
 WARMUP_STREAM = 32452843  # agent k's training actions before learning starts: generators seeded seed_k + this
 EVAL_STREAM_SEED = 0  # the random method's evaluation actions: RandomPolicy(seed 0), restarted per evaluation
@@ -103,4 +103,14 @@ def make_agent(spec: "TrainSpec", obs_dim: int, act_dim: int) -> Agent:
     s0 = spec.scenarios[0]
     layout = (s0.M, s0.N, s0.L) if spec.action_mode == "full" else (0, 0, 0)  # the flight-only action: (v, yaw)
     return cls(obs_dim, act_dim, spec.hp, spec.seeds, lrs=spec.lrs, device=spec.device, dtype=dtype,
-               schedules=spec.schedules, layout=layout)
+               schedules=spec.schedules, layout=layout, compiled=compiles(spec))
+
+
+def compiles(spec: "TrainSpec") -> bool:
+    """Whether the job's gradient steps run compiled (``HParams.update``; "auto": from
+    `COMPILE_MIN_UPDATES` planned steps, where the compile's one-off cost pays)."""
+    hp = spec.hp
+    if hp.update != "auto":
+        return hp.update == "compiled"
+    steps = (spec.episodes * spec.scenarios[0].horizon.slots - hp.learning_starts) * hp.updates_per_step
+    return steps >= COMPILE_MIN_UPDATES

@@ -18,8 +18,12 @@ from torch import Tensor, nn
 
 from moisac.scenario import ConfigError, coerce  # one type checker for every config in the project
 
-__all__ = ["HParams", "hp_docs", "format_hp_help", "make_generators", "randn", "td_target", "soft_update", "SoftUpdate",
+__all__ = ["HParams", "KEYLESS_HP", "COMPILE_MIN_UPDATES", "hp_docs", "format_hp_help", "make_generators", "randn", "td_target", "soft_update", "SoftUpdate",
            "resolve_dtype"]
+
+
+KEYLESS_HP = ("update",)  # HParams fields that set how the numbers are computed, not which: no key holds them
+COMPILE_MIN_UPDATES = 20_000  # update = "auto" compiles from this many gradient steps per job
 
 
 @dataclass(frozen=True)
@@ -121,6 +125,16 @@ class HParams:
     """(choice) The diffusion actor's nonlinearity on the predicted eps: "tanh" is the paper's Eq. 39;
     "none" as GDMOPT and Diffusion-QL (a bounded eps cannot cancel the chain's noise, so the actor
     stays noisy and saturates; x_0 is still clipped inside the chain with clip_denoised)."""
+
+    update: Literal["auto", "compiled", "eager"] = "auto"
+    """(choice) How a gradient step is computed; every path gives the same numbers to float rounding, so
+    runs and their cache keys do not depend on it (as on the device). "eager" is the baseline: op by op
+    through autograd, the channel beam head in complex arithmetic. "compiled": the critic's and the
+    actor's losses each one `torch.compile` graph (forward and backward fused by the compiler), the
+    channel head in real arithmetic, the actor's step reading the critic through a frozen view (no
+    critic weight gradients). "auto" is "compiled" for a job of at least COMPILE_MIN_UPDATES gradient
+    steps, where its one-off compile (10-30 s) pays, else "eager"; a compile that fails falls back to
+    "eager" with a warning."""
 
     def with_overrides(self, d: Mapping[str, Any], prefix: str = "hp") -> "HParams":
         hints = typing.get_type_hints(HParams)
@@ -249,3 +263,32 @@ class SoftUpdate:
     @torch.no_grad()
     def __call__(self, tau: float) -> None:
         torch._foreach_lerp_(self.targets, self.sources, tau)
+
+
+class Compiled:
+    """``fn`` under `torch.compile` (one graph, shapes fixed), or as it is when ``enabled`` is False.
+
+    ``fn`` must be a pure function of its tensor arguments and of module state (a loss): if compiling
+    fails (no C++ compiler, an unsupported op) the first call runs it eagerly instead, warns once, and
+    every later call stays eager, with the same numbers to float rounding."""
+
+    def __init__(self, fn, enabled: bool, name: str):
+        self.fn, self.name = fn, name
+        self.compiled = torch.compile(fn, dynamic=False) if enabled else None
+        if enabled:  # torch's compiler warns of its own deprecated internals: nothing a user can act on
+            import warnings
+
+            warnings.filterwarnings("ignore", message=r".*torch\._prims_common\.check", category=FutureWarning)
+
+    def __call__(self, *args):
+        if self.compiled is None:
+            return self.fn(*args)
+        try:
+            return self.compiled(*args)
+        except Exception as e:  # noqa: BLE001 - any compiler failure: the eager function is the same function
+            import warnings
+
+            warnings.warn(f"torch.compile of {self.name} failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); "
+                          f"running it eagerly (hp update=eager gives the same numbers)", RuntimeWarning, stacklevel=2)
+            self.compiled = None
+            return self.fn(*args)

@@ -15,6 +15,10 @@ With the split critic (hp.critic = "split", nets.SplitCritic: Q = r^(s, a) + C(s
 reward r = r_beam + r_flight is learned in two parts:
     y_C    = r_flight + gamma (1 - done) Q'(s', mu'(s'))
     L_Q    = mean_b c_b [(r^(s_b, a_b) - r_beam_b)^2 + (C(s_b, a_b) - y_C_b)^2]
+
+`update` reads as those lines: `_critic_loss`, the critic's Adam step, `_actor_loss`, the actor's, the
+soft update. With ``compiled`` (``HParams.update``) the two losses run as `torch.compile` graphs, and the
+actor's loss reads the critic through a frozen view (the same values; no critic weight gradients).
 """
 
 from __future__ import annotations
@@ -25,9 +29,9 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from .common import HParams, SoftUpdate, make_generators, randn, td_target
+from .common import Compiled, HParams, SoftUpdate, make_generators, randn, td_target
 from .diffusion import Schedule, StackedSchedule, reverse_chain_raw
-from .nets import ActionHead, Denoiser, MLPActor, make_critic
+from .nets import ActionHead, Denoiser, MLPActor, frozen_view, make_critic, use_real_arithmetic
 from .optim import BatchedAdam
 
 __all__ = ["GDMDDPG"]
@@ -67,7 +71,8 @@ class GDMDDPG:
 
     def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
                  lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32,
-                 schedules: Sequence[str] | None = None, layout: tuple[int, int, int] | None = None):
+                 schedules: Sequence[str] | None = None, layout: tuple[int, int, int] | None = None,
+                 compiled: bool | None = None):
         self.hp, self.K, self.obs_dim, self.act_dim = hp, len(seeds), obs_dim, act_dim
         self.device, self.dtype = torch.device(device), dtype
         init_gens = make_generators(seeds)  # CPU: the same initial weights on every device
@@ -101,14 +106,27 @@ class GDMDDPG:
         self.noise_sigma = torch.full((act_dim,), hp.noise_sigma, dtype=dtype, device=self.device)
         if layout is not None and hp.beam_noise_scale != 1.0:
             self.noise_sigma[:-2] *= hp.beam_noise_scale
+        self.compiled = hp.update == "compiled" if compiled is None else bool(compiled)
+        critics_pi = (self.critic,)  # what the actor's loss reads: the critic, or a frozen view of it
+        if self.compiled:
+            use_real_arithmetic(*(m for m in (self.critic, self.critic_t, self.critic2, self.critic2_t) if m is not None))
+            critics_pi = (frozen_view(self.critic),)
+        self._critic_pi = critics_pi[0]
+        self._closs = Compiled(self._critic_loss, self.compiled, "GDMDDPG's critic loss")
+        self._aloss = Compiled(self._actor_loss, self.compiled, "GDMDDPG's actor loss")
 
     # -- policy -----------------------------------------------------------------------------------
-    def _policy(self, actor, s: Tensor, gens=None, return_raw: bool = False) -> Tensor:
-        """Actions (K, B, A) for states s (K, B, S); with ``return_raw`` also the pre-squash values."""
+    def _noise(self, B: int, gens=None) -> Tensor | None:
+        """The diffusion chain's standard normals (K, G, B, A) from `gens` (default: the agent's); None for the MLP actor."""
+        if self.hp.actor != "diffusion":
+            return None
+        return randn(gens or self.gens, (self.hp.diffusion_steps, B, self.act_dim), self.dtype, self.device)
+
+    def _policy(self, actor, s: Tensor, gens=None, return_raw: bool = False, noise: Tensor | None = None) -> Tensor:
+        """Actions (K, B, A) for states s (K, B, S); with ``return_raw`` also the pre-squash values. The
+        diffusion chain uses `noise` (`_noise`), or draws its own from `gens` (default: the agent's)."""
         if self.hp.actor == "diffusion":
-            B = s.shape[1]
-            noise = randn(gens or self.gens, (self.hp.diffusion_steps, B, self.act_dim), self.dtype, self.device)
-            return actor(s, noise, return_raw=return_raw)
+            return actor(s, self._noise(s.shape[1], gens) if noise is None else noise, return_raw=return_raw)
         return actor(s, return_raw=return_raw)
 
     def begin_evaluation(self) -> None:
@@ -129,45 +147,55 @@ class GDMDDPG:
     # -- learning ---------------------------------------------------------------------------------
     def update(self, batch) -> dict[str, Tensor]:
         """One gradient step for every agent; returns per-agent losses (K,) and |TD errors| (K, B)."""
-        s, a, r, s2, d, w = batch.obs, batch.act, batch.rew, batch.next_obs, batch.done, batch.weights
+        s, B = batch.obs, batch.obs.shape[1]
         gamma = self.hp.gamma if batch.discount is None else batch.discount  # gamma^m for n-step batches
-        critics = (self.critic,) if self.critic2 is None else (self.critic, self.critic2)
-        with torch.no_grad():
-            a2 = self._policy(self.actor_t, s2)
-            q_next = self.critic_t(s2, a2)
-            if self.critic2_t is not None:  # TD3's clipped double-Q target
-                q_next = torch.minimum(q_next, self.critic2_t(s2, a2))
-        if self.split:
-            r_beam = batch.rew_beam
-            y = td_target(r - r_beam, gamma, d, q_next)
-            critic_loss = 0.0
-            for i, q in enumerate(critics):
-                rb, c = q.parts(s, a)
-                if i == 0:
-                    td = rb + c - (y + r_beam)  # the TD error of the (first) total Q (PER priorities)
-                critic_loss = critic_loss + (w * ((rb - r_beam).pow(2) + (c - y).pow(2))).mean(-1)
-        else:
-            y = td_target(r, gamma, d, q_next)
-            critic_loss = 0.0
-            for i, q in enumerate(critics):
-                e = q(s, a) - y
-                if i == 0:
-                    td = e
-                critic_loss = critic_loss + (w * e.pow(2)).mean(-1)
+        noise_t, noise_pi = self._noise(B), self._noise(B)  # the target's chain, then the actor's
+        critic_loss, td = self._closs(s, batch.act, batch.rew, batch.rew_beam, batch.next_obs, batch.done,
+                                      batch.weights, gamma, noise_t)
         self.critic_opt.zero_grad()
         critic_loss.backward(self._ones)  # = critic_loss.sum().backward(): every agent's own loss
         self.critic_opt.step()
 
-        a_pi, u = self._policy(self.actor, s, return_raw=True)
-        actor_loss = -self.critic(s, a_pi).mean(-1)
-        if self.hp.action_l2 > 0:
-            actor_loss = actor_loss + self.hp.action_l2 * self.actor.head.penalty(u)
+        actor_loss = self._aloss(s, noise_pi)
         self.actor_opt.zero_grad()
         actor_loss.backward(self._ones, inputs=self.actor_opt.params)
         self.actor_opt.step()
 
         self.soft_update(self.hp.tau)  # critic_t and actor_t
-        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td.detach().abs()}
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td}
+
+    def _critic_loss(self, s, a, r, r_beam, s2, d, w, gamma, noise_t) -> tuple[Tensor, Tensor]:
+        """(L_Q (K,), |TD error| (K, B) of the (first) total Q, for the PER priorities)."""
+        critics = (self.critic,) if self.critic2 is None else (self.critic, self.critic2)
+        with torch.no_grad():
+            a2 = self._policy(self.actor_t, s2, noise=noise_t)
+            q_next = self.critic_t(s2, a2)
+            if self.critic2_t is not None:  # TD3's clipped double-Q target
+                q_next = torch.minimum(q_next, self.critic2_t(s2, a2))
+        critic_loss = 0.0
+        if self.split:
+            y = td_target(r - r_beam, gamma, d, q_next)
+            for i, q in enumerate(critics):
+                rb, c = q.parts(s, a)
+                if i == 0:
+                    td = rb + c - (y + r_beam)
+                critic_loss = critic_loss + (w * ((rb - r_beam).pow(2) + (c - y).pow(2))).mean(-1)
+        else:
+            y = td_target(r, gamma, d, q_next)
+            for i, q in enumerate(critics):
+                e = q(s, a) - y
+                if i == 0:
+                    td = e
+                critic_loss = critic_loss + (w * e.pow(2)).mean(-1)
+        return critic_loss, td.detach().abs()
+
+    def _actor_loss(self, s, noise_pi) -> Tensor:
+        """L_mu (K,): -mean_b Q(s_b, mu(s_b)) (+ the pre-squash penalty), through every denoising step."""
+        a_pi, u = self._policy(self.actor, s, return_raw=True, noise=noise_pi)
+        actor_loss = -self._critic_pi(s, a_pi).mean(-1)
+        if self.hp.action_l2 > 0:
+            actor_loss = actor_loss + self.hp.action_l2 * self.actor.head.penalty(u)
+        return actor_loss
 
     # -- checkpoints ------------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -7,6 +7,7 @@ order, so agent k is the same network whether it is trained alone or beside othe
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Sequence
 
@@ -14,7 +15,8 @@ import torch
 from torch import Tensor, nn
 
 __all__ = ["BatchedLinear", "BatchedMLP", "batched_mlp", "sinusoidal_embedding", "Denoiser", "BoundDenoiser",
-           "MLPActor", "Critic", "GaussianActor", "ActionFeatures", "ActionHead", "ChannelBeamHead", "SplitCritic", "make_critic"]
+           "MLPActor", "Critic", "GaussianActor", "ActionFeatures", "ActionHead", "ChannelBeamHead", "SplitCritic", "make_critic",
+           "frozen_view", "use_real_arithmetic"]
 
 
 class BatchedLinear(nn.Module):
@@ -366,8 +368,16 @@ class ChannelBeamHead(nn.Module):
         alpha_g = 0.1 * nn.functional.softplus(o[..., 2 * n + 1] + 0.55)  # 0.1: eta2 per dB
         return out, alpha_r, alpha_g, o[..., 2 * n + 2]
 
+    real = False
+    """Compute `terms` in real arithmetic (`_terms_real`, what ``HParams.update = "compiled"`` sets: torch's
+    compiler generates no code for complex tensors) or in complex (`_terms_complex`, the baseline path).
+    The same function to float rounding."""
+
     def terms(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """(R^, G^, alpha_R, alpha_G, beta), each (K, B)."""
+        return self._terms_real(s, a) if self.real else self._terms_complex(s, a)
+
+    def _terms_complex(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         M, N, L = self.M, self.N, self.L
         mn = M * N
         (g, u, B, c), alpha_r, alpha_g, beta = self.channels(s)
@@ -383,6 +393,46 @@ class ChannelBeamHead(nn.Module):
         cv = (c[..., None, :] @ vB)[..., 0, :]  # (K, B, M)
         G = (cv[..., None, :] @ W)[..., 0, :].abs().pow(2).sum(-1)
         return R, G, alpha_r, alpha_g, beta
+
+
+    def _terms_real(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """`_terms_complex` in real arithmetic and two matrix products per sample. A complex product
+        X Y is [Re X | Im X] [[Re Y, Im Y], [-Im Y, Re Y]] = [Re XY | Im XY]; the row c^T (v B) rides
+        along under the N rows of u (v B), with a zero row under g:
+            [h~ ; c^T vB] = [g ; 0] + [u ; c^T] (v B)      (N + 1, M), complex
+            Z = [h~ ; c^T vB] W                            (N + 1, N): |Z_ni|^2 = P[n, i], |Z_Ni|^2 the gain's terms
+        """
+        M, N, L = self.M, self.N, self.L
+        mn = M * N
+        o = self.net(s)
+        lead = o.shape[:-1]
+        # One split of the network's output (its backward is one concatenation; a slice's backward writes
+        # its gradient into a zero tensor of the whole output, one per slice): Re, then Im, of g, u, B, c.
+        sizes = (N * M, N * L, L * M, L)
+        gr, ur, Br, cr, gi, ui, Bi, ci, o_r, o_g, beta = o.split(sizes + sizes + (1, 1, 1), dim=-1)
+        Br, Bi = Br.reshape(lead + (L, M)), Bi.reshape(lead + (L, M))
+        alpha_r = nn.functional.softplus(o_r[..., 0] + 0.55)
+        alpha_g = 0.1 * nn.functional.softplus(o_g[..., 0] + 0.55)
+        w = a[..., :2 * mn]
+        w = w / (w.pow(2).sum(-1, keepdim=True) + 1e-12).sqrt()  # [Re W | Im W] / ||W||_F
+        Wr, Wi = w[..., :mn].reshape(lead + (M, N)), w[..., mn:].reshape(lead + (M, N))
+        th = math.pi * (a[..., 2 * mn:2 * mn + L] + 1.0)
+        vr, vi = torch.cos(th)[..., None], torch.sin(th)[..., None]
+        vBr, vBi = vr * Br - vi * Bi, vr * Bi + vi * Br  # v_l B_l, (L, M)
+        U = torch.cat([torch.cat([ur.reshape(lead + (N, L)), ui.reshape(lead + (N, L))], -1),
+                       torch.cat([cr, ci], -1)[..., None, :]], -2)  # [Re | Im] of [u ; c^T], (N + 1, 2L)
+        VB = torch.cat([torch.cat([vBr, vBi], -1), torch.cat([-vBi, vBr], -1)], -2)  # (2L, 2M)
+        G0 = torch.cat([torch.cat([gr.reshape(lead + (N, M)), gi.reshape(lead + (N, M))], -1),
+                        o.new_zeros(lead + (1, 2 * M))], -2)
+        H = G0 + U @ VB  # (N + 1, 2M)
+        Wb = torch.cat([torch.cat([Wr, Wi], -1), torch.cat([-Wi, Wr], -1)], -2)  # (2M, 2N)
+        Z = H @ Wb  # (N + 1, 2N): [Re | Im]
+        P = Z[..., :N].pow(2) + Z[..., N:].pow(2)
+        Pu = P[..., :N, :]
+        sig = torch.diagonal(Pu, dim1=-2, dim2=-1)
+        R = torch.log2(1.0 + sig / (Pu.sum(-1) - sig + 1.0)).sum(-1)
+        G = P[..., N, :].sum(-1)
+        return R, G, alpha_r, alpha_g, beta[..., 0]
 
     def forward(self, s: Tensor, a: Tensor) -> Tensor:
         R, G, alpha_r, alpha_g, beta = self.terms(s, a)
@@ -444,3 +494,25 @@ def make_critic(K: int, obs_dim: int, act_dim: int, generators, hp, layout, dtyp
         raise ValueError(f"beam_head = {hp.beam_head!r} needs critic = 'split', got critic = {hp.critic!r}")
     return Critic(K, obs_dim, act_dim, generators, hp.hidden, dtype, feats=None if feats.mode == "raw" else feats,
                   layer_norm=hp.critic_layer_norm)
+
+
+def frozen_view(module: nn.Module) -> nn.Module:
+    """A copy of `module` whose parameters are aliases of the module's own, detached and not requiring
+    grad: it computes the same function at every moment (the optimiser updates the shared storage in
+    place), and a loss through it gives no gradient to the module's weights. The actor's step reads the
+    critic through such a view, so that a compiled backward computes no critic weight gradients that
+    would be thrown away (the eager engine prunes them by ``inputs=``)."""
+    view = copy.deepcopy(module)
+    for mv, mo in zip(view.modules(), module.modules()):
+        for name, p in mo._parameters.items():
+            if p is not None:
+                mv._parameters[name] = nn.Parameter(p.detach(), requires_grad=False)
+    return view
+
+
+def use_real_arithmetic(*modules: nn.Module) -> None:
+    """Every `ChannelBeamHead` inside `modules` computes in real arithmetic (`ChannelBeamHead.real`)."""
+    for module in modules:
+        for m in module.modules():
+            if isinstance(m, ChannelBeamHead):
+                m.real = True

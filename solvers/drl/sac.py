@@ -6,6 +6,10 @@ Per update (all agents at once):
     L_Q      = sum_j mean_b c_b (Q_j(s_b, a_b) - y_b)^2
     L_pi     = mean_b (alpha log pi(a~|s) - min_j Q_j(s, a~)),  a~ ~ pi(s) reparameterised
     L_alpha  = -mean_b log_alpha (log pi(a~|s) + target_entropy)
+
+`update` reads as those lines: `_critic_loss`, the critics' Adam step, `_actor_loss`, the actor's, the
+temperature's, the soft update. With ``compiled`` (``HParams.update``) the two losses run as
+`torch.compile` graphs and the actor's loss reads the critics through frozen views.
 """
 
 from __future__ import annotations
@@ -16,8 +20,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from .common import HParams, SoftUpdate, make_generators, randn, td_target
-from .nets import GaussianActor, make_critic
+from .common import Compiled, HParams, SoftUpdate, make_generators, randn, td_target
+from .nets import GaussianActor, frozen_view, make_critic, use_real_arithmetic
 from .optim import BatchedAdam
 
 __all__ = ["SAC"]
@@ -30,7 +34,7 @@ class SAC:
 
     def __init__(self, obs_dim: int, act_dim: int, hp: HParams, seeds: Sequence[int],
                  lrs: Sequence[tuple[float, float]] | None = None, device="cpu", dtype=torch.float32, schedules=None,
-                 layout: tuple[int, int, int] | None = None):
+                 layout: tuple[int, int, int] | None = None, compiled: bool | None = None):
         self.hp, self.K, self.obs_dim, self.act_dim = hp, len(seeds), obs_dim, act_dim
         self.device, self.dtype = torch.device(device), dtype
         init_gens = make_generators(seeds)
@@ -50,6 +54,13 @@ class SAC:
         self.alpha_opt = BatchedAdam([self.log_alpha], [hp.alpha_lr] * self.K)
         self.gens = make_generators([s + 104729 for s in seeds], self.device)
         self._ones = torch.ones(self.K, dtype=dtype, device=self.device)  # d sum_k L_k / d L_k
+        self.compiled = hp.update == "compiled" if compiled is None else bool(compiled)
+        self._q_pi = (self.q1, self.q2)  # what the actor's loss reads: the critics, or frozen views of them
+        if self.compiled:
+            use_real_arithmetic(self.q1, self.q2, self.q1_t, self.q2_t)
+            self._q_pi = (frozen_view(self.q1), frozen_view(self.q2))
+        self._closs = Compiled(self._critic_loss, self.compiled, "SAC's critic loss")
+        self._aloss = Compiled(self._actor_loss, self.compiled, "SAC's actor loss")
 
     def _xi(self, B: int, gens=None) -> Tensor:
         return randn(gens or self.gens, (B, self.act_dim), self.dtype, self.device)
@@ -64,31 +75,17 @@ class SAC:
         return a[:, 0, :]
 
     def update(self, batch) -> dict[str, Tensor]:
-        s, a, r, s2, d, w = batch.obs, batch.act, batch.rew, batch.next_obs, batch.done, batch.weights
+        s, B = batch.obs, batch.obs.shape[1]
         gamma = self.hp.gamma if batch.discount is None else batch.discount  # gamma^m for n-step batches
-        B = s.shape[1]
         alpha = self.log_alpha.detach().exp()[:, None]
-        with torch.no_grad():
-            a2, logp2 = self.actor(s2, self._xi(B))
-            q_next = torch.minimum(self.q1_t(s2, a2), self.q2_t(s2, a2)) - alpha * logp2
-        if self.split:  # nets.SplitCritic: the beam head regresses on r_beam, the flight head does TD
-            r_beam = batch.rew_beam
-            y = td_target(r - r_beam, gamma, d, q_next)
-            (rb1, c1), (rb2, c2) = self.q1.parts(s, a), self.q2.parts(s, a)
-            td1, td2 = rb1 + c1 - (y + r_beam), rb2 + c2 - (y + r_beam)
-            critic_loss = ((w * ((rb1 - r_beam).pow(2) + (c1 - y).pow(2))).mean(-1)
-                           + (w * ((rb2 - r_beam).pow(2) + (c2 - y).pow(2))).mean(-1))
-        else:
-            y = td_target(r, gamma, d, q_next)
-            td1, td2 = self.q1(s, a) - y, self.q2(s, a) - y
-            critic_loss = (w * td1.pow(2)).mean(-1) + (w * td2.pow(2)).mean(-1)
+        xi_t, xi_pi = self._xi(B), self._xi(B)  # the target's draw, then the actor's
+        critic_loss, td = self._closs(s, batch.act, batch.rew, batch.rew_beam, batch.next_obs, batch.done,
+                                      batch.weights, gamma, xi_t, alpha)
         self.critic_opt.zero_grad()
         critic_loss.backward(self._ones)  # = critic_loss.sum().backward(): every agent's own loss
         self.critic_opt.step()
 
-        a_pi, logp = self.actor(s, self._xi(B))
-        q_pi = torch.minimum(self.q1(s, a_pi), self.q2(s, a_pi))
-        actor_loss = (alpha * logp - q_pi).mean(-1)
+        actor_loss, logp = self._aloss(s, xi_pi, alpha)
         self.actor_opt.zero_grad()
         actor_loss.backward(self._ones, inputs=self.actor_opt.params)
         self.actor_opt.step()
@@ -100,9 +97,32 @@ class SAC:
         self.alpha_opt.step()
 
         self.soft_update(self.hp.tau)  # q1_t and q2_t
-        td = 0.5 * (td1.detach().abs() + td2.detach().abs())
         return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td,
                 "alpha": alpha[:, 0]}
+
+    def _critic_loss(self, s, a, r, r_beam, s2, d, w, gamma, xi_t, alpha) -> tuple[Tensor, Tensor]:
+        """(L_Q (K,), the mean |TD error| of the two critics (K, B), for the PER priorities)."""
+        with torch.no_grad():
+            a2, logp2 = self.actor(s2, xi_t)
+            q_next = torch.minimum(self.q1_t(s2, a2), self.q2_t(s2, a2)) - alpha * logp2
+        if self.split:  # nets.SplitCritic: the beam head regresses on r_beam, the flight head does TD
+            y = td_target(r - r_beam, gamma, d, q_next)
+            (rb1, c1), (rb2, c2) = self.q1.parts(s, a), self.q2.parts(s, a)
+            td1, td2 = rb1 + c1 - (y + r_beam), rb2 + c2 - (y + r_beam)
+            critic_loss = ((w * ((rb1 - r_beam).pow(2) + (c1 - y).pow(2))).mean(-1)
+                           + (w * ((rb2 - r_beam).pow(2) + (c2 - y).pow(2))).mean(-1))
+        else:
+            y = td_target(r, gamma, d, q_next)
+            td1, td2 = self.q1(s, a) - y, self.q2(s, a) - y
+            critic_loss = (w * td1.pow(2)).mean(-1) + (w * td2.pow(2)).mean(-1)
+        return critic_loss, 0.5 * (td1.detach().abs() + td2.detach().abs())
+
+    def _actor_loss(self, s, xi_pi, alpha) -> tuple[Tensor, Tensor]:
+        """(L_pi (K,), log pi (K, B) of the reparameterised actions)."""
+        a_pi, logp = self.actor(s, xi_pi)
+        q1, q2 = self._q_pi
+        q_pi = torch.minimum(q1(s, a_pi), q2(s, a_pi))
+        return (alpha * logp - q_pi).mean(-1), logp
 
     def state_dict(self) -> dict:
         return {

@@ -14,7 +14,7 @@ from typing import Any, Sequence
 from moisac.scenario import ConfigError, Scenario
 from moisac.vec import BatchedIRSISACEnv
 
-from .common import HParams
+from .common import KEYLESS_HP, HParams
 from .presets import preset
 
 __all__ = ["TrainSpec", "make_spec", "make_env", "CONDITIONING", "check_device", "MAX_SEED"]
@@ -153,6 +153,8 @@ class TrainSpec:
             d["hp"].pop("twin_critic")
         if self.hp.beam_head == "mlp":  # the same
             d["hp"].pop("beam_head")
+        for name in KEYLESS_HP:  # how the numbers are computed, not which (as the device)
+            d["hp"].pop(name)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
