@@ -290,6 +290,17 @@ def test_short_training_beats_random(method, tmp_path, random_returns, one_threa
         assert t > r + 0.1 * abs(r), f"{method} seed {k}: trained {t:.1f} vs random {r:.1f}"
 
 
+def test_short_training_beats_random_on_the_compiled_path(tmp_path, random_returns, one_thread):
+    """The CI learning task of `test_short_training_beats_random` with DDPG's gradient steps compiled
+    (HParams.update = "compiled", inductor): it learns as the eager path does (the same function to
+    float rounding; the trajectories part ways only by that rounding)."""
+    spec = make_spec("ddpg", 300, [0, 1, 2], scenario_overrides=LEARN_SC, hp_overrides={**LEARN_HP, "update": "compiled"},
+                     eval_every=0, eval_episodes=3, checkpoint_every=1000)
+    res = train(spec, tmp_path, progress=False)
+    for k, (t, r) in enumerate(zip([r["return"] for r in res["eval"]], random_returns)):
+        assert t > r + 0.1 * abs(r), f"ddpg (compiled) seed {k}: trained {t:.1f} vs random {r:.1f}"
+
+
 def test_per_agent_learning_rates_and_schedules_equal_single_runs(tmp_path):
     """Fig. 4(a)/(b) sweeps as one job: K agents with K learning rates and K noise schedules."""
     kw = dict(scenario_overrides=TINY_SC, hp_overrides=TINY_HP, eval_every=0, eval_episodes=1, dtype="float64")

@@ -272,9 +272,11 @@ class Compiled:
     fails (no C++ compiler, an unsupported op) the first call runs it eagerly instead, warns once, and
     every later call stays eager, with the same numbers to float rounding."""
 
+    backend = "inductor"  # torch.compile's backend (tests use "aot_eager" where inductor's C++ build adds nothing)
+
     def __init__(self, fn, enabled: bool, name: str):
         self.fn, self.name = fn, name
-        self.compiled = torch.compile(fn, dynamic=False) if enabled else None
+        self.compiled = torch.compile(fn, dynamic=False, backend=self.backend) if enabled else None
         if enabled:  # torch's compiler warns of its own deprecated internals: nothing a user can act on
             import warnings
 

@@ -1,0 +1,140 @@
+"""The compiled update path (HParams.update = "compiled") against the baseline ("eager"): the same
+function to float rounding, piece by piece and over whole gradient steps, and keys that do not
+depend on the path."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from solvers.drl import nets
+from solvers.drl.agent import compiles, make_agent
+from solvers.drl.common import COMPILE_MIN_UPDATES, KEYLESS_HP, Compiled
+from solvers.drl.replay import ReplayBuffer, ReplayConfig
+from solvers.drl.spec import make_env, make_spec
+
+SMALL = {"hidden": 32, "batch_size": 16, "buffer_size": 512, "learning_starts": 0}
+
+
+def _gens(K, base=0):
+    return [torch.Generator().manual_seed(base + k) for k in range(K)]
+
+
+def test_real_channel_head_is_the_complex_one_values_and_gradients():
+    """`_terms_real` (two real block products) equals `_terms_complex` (the model's complex form), and
+    so do the gradients of the head's output in the network's weights and in the action."""
+    K, B, S, layout = 2, 8, 16, (4, 3, 16)
+    head = nets.ChannelBeamHead(K, S, layout, _gens(K), hidden=32)
+    g = torch.Generator().manual_seed(5)
+    s = torch.randn(K, B, S, generator=g)
+    a0 = torch.rand(K, B, 2 * 12 + 16 + 2, generator=g) * 2 - 1
+    out, grads = {}, {}
+    for real in (False, True):
+        head.real = real
+        a = a0.clone().requires_grad_(True)
+        y = head(s, a)
+        (y * torch.linspace(0.5, 1.5, B)).sum().backward()
+        out[real] = [t.detach() for t in head.terms(s, a0)]
+        grads[real] = [a.grad] + [p.grad.clone() for p in head.parameters()]
+        head.zero_grad()
+    for x, y in zip(out[False], out[True]):
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
+    for x, y in zip(grads[False], grads[True]):
+        torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-5)
+
+
+def test_frozen_view_follows_the_module_and_takes_no_gradient():
+    K = 2
+    mlp = nets.BatchedMLP(K, [5, 8, 1], _gens(K))
+    view = nets.frozen_view(mlp)
+    x = torch.randn(K, 3, 5, requires_grad=True)
+    with torch.no_grad():
+        for p in mlp.parameters():
+            p.add_(0.1)  # an optimiser's in-place step
+    torch.testing.assert_close(view(x), mlp(x))
+    view(x).sum().backward()
+    assert x.grad is not None and all(p.grad is None for p in mlp.parameters())
+    assert not any(p.requires_grad for p in view.parameters())
+
+
+def _agents_and_batches(method, n_batches, hp=None):
+    """An eager and a compiled agent of `method` (the same seeds, so the same initial weights) and
+    `n_batches` replay batches of random transitions of the default scenario."""
+    over = {**SMALL, **(hp or {})}
+    specs = {u: make_spec(method, 2, [0, 1], hp_overrides={**over, "update": u}) for u in ("eager", "compiled")}
+    env = make_env(specs["eager"])
+    S, A = env.single_observation_space.shape[0], env.single_action_space.shape[0]
+    agents = {u: make_agent(sp, S, A) for u, sp in specs.items()}
+    assert not agents["eager"].compiled and agents["compiled"].compiled
+    buf = ReplayBuffer(2, S, A, ReplayConfig(capacity=256))
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        r = rng.normal(size=2)
+        buf.add(rng.normal(size=(2, S)), rng.uniform(-1, 1, (2, A)), r, rng.normal(size=(2, S)),
+                (rng.uniform(size=2) < 0.05).astype(float), rew_beam=0.5 * r)
+    gens = _gens(2, 100)
+    return agents, [buf.sample(over["batch_size"], gens) for _ in range(n_batches)]
+
+
+@pytest.mark.parametrize("method,hp,backend", [
+    ("gdmddpg", None, "inductor"), ("ddpg", None, "aot_eager"), ("sac", None, "aot_eager"),
+    ("ddpg", {"critic": "mlp", "critic_input": "raw", "twin_critic": True}, "aot_eager")])
+def test_compiled_and_eager_updates_give_the_same_losses(method, hp, backend, monkeypatch):
+    """Four gradient steps on the same batches: the same critic and actor losses, TD errors and
+    weights, to float rounding (the compiled graphs reorder sums). GDMDDPG's graphs (the diffusion
+    chain, the channel head) go through the product's backend, inductor; the others through
+    "aot_eager" (the same captured forward and backward graphs, without inductor's C++ build of
+    about 40 s per agent on CI's machine)."""
+    monkeypatch.setattr(Compiled, "backend", backend)
+    agents, batches = _agents_and_batches(method, 4, hp)
+    res = {u: [ag.update(b) for b in batches] for u, ag in agents.items()}
+    for r_e, r_c in zip(res["eager"], res["compiled"]):
+        for k in ("critic_loss", "actor_loss", "td"):
+            torch.testing.assert_close(r_c[k], r_e[k], rtol=2e-4, atol=1e-4)
+    actor = "actor"
+    for pe, pc in zip(getattr(agents["eager"], actor).parameters(), getattr(agents["compiled"], actor).parameters()):
+        torch.testing.assert_close(pc, pe, rtol=1e-4, atol=1e-5)
+    # the frozen view read by the compiled actor's step is the critic as it is now
+    ag = agents["compiled"]
+    critic, view = (ag.q1, ag._q_pi[0]) if method == "sac" else (ag.critic, ag._critic_pi)
+    b = batches[0]
+    torch.testing.assert_close(view(b.obs, b.act), critic(b.obs, b.act).detach())
+
+
+def test_the_update_path_enters_no_key():
+    from moisac.runner import expand
+
+    assert expand.KEYLESS["hp"] == KEYLESS_HP
+    keys = {make_spec("gdmddpg", 3, [0], hp_overrides={"update": u}).key() for u in ("auto", "eager", "compiled")}
+    assert len(keys) == 1
+
+
+def test_auto_compiles_long_jobs_only():
+    T = 100
+    short = make_spec("ddpg", 2, [0], hp_overrides={"learning_starts": 0})
+    long = make_spec("ddpg", COMPILE_MIN_UPDATES // T + 1, [0], hp_overrides={"learning_starts": 0})
+    assert not compiles(short) and compiles(long)
+    assert compiles(make_spec("ddpg", 2, [0], hp_overrides={"update": "compiled"}))
+    assert not compiles(make_spec("ddpg", 10 ** 4, [0], hp_overrides={"update": "eager"}))
+    with pytest.raises(ValueError, match="hp.update"):
+        make_spec("ddpg", 2, [0], hp_overrides={"update": "jit"})
+
+
+def test_a_failed_compile_falls_back_to_the_eager_function(monkeypatch):
+    def broken(fn, **kw):
+        def run(*args):
+            raise RuntimeError("no C++ compiler found\nmore detail")
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken)
+    f = Compiled(lambda x: 2 * x, True, "a test loss")
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        assert f(torch.tensor(3.0)).item() == 6.0
+        assert f(torch.tensor(4.0)).item() == 8.0
+    msgs = [str(x.message) for x in w if issubclass(x.category, RuntimeWarning)]
+    assert len(msgs) == 1 and "a test loss" in msgs[0] and "no C++ compiler found" in msgs[0]
+    assert f.compiled is None
