@@ -97,6 +97,11 @@ def test_compiled_and_eager_updates_give_the_same_losses(method, hp, backend, mo
     actor = "actor"
     for pe, pc in zip(getattr(agents["eager"], actor).parameters(), getattr(agents["compiled"], actor).parameters()):
         torch.testing.assert_close(pc, pe, rtol=1e-4, atol=1e-5)
+    # acting: the same actions with exploration (the agents' streams are in step) and without
+    obs = batches[0].obs[:, 0, :]
+    for explore in (True, False):
+        acts = [ag.act(obs, explore=explore, gens=_gens(2, 7)) for ag in agents.values()]
+        torch.testing.assert_close(acts[1], acts[0], rtol=1e-4, atol=1e-4)
     # the frozen view read by the compiled actor's step is the critic as it is now
     ag = agents["compiled"]
     critic, view = (ag.q1, ag._q_pi[0]) if method == "sac" else (ag.critic, ag._critic_pi)
@@ -138,3 +143,25 @@ def test_a_failed_compile_falls_back_to_the_eager_function(monkeypatch):
     msgs = [str(x.message) for x in w if issubclass(x.category, RuntimeWarning)]
     assert len(msgs) == 1 and "a test loss" in msgs[0] and "no C++ compiler found" in msgs[0]
     assert f.compiled is None
+
+
+@pytest.mark.parametrize("method", ["ddpg", "sac"])
+def test_policy_delay_steps_the_actor_every_dth_update_and_resumes(method):
+    """hp.policy_delay = 2: the critic steps every update, the actor (and DDPG's targets) every second;
+    the count is part of the agent's state, so a reloaded agent continues the same cadence."""
+    agents, batches = _agents_and_batches(method, 3, {"policy_delay": 2})
+    ag = agents["eager"]
+    crit = ag.q1 if method == "sac" else ag.critic
+    snap = lambda m: [p.detach().clone() for p in m.parameters()]  # noqa: E731
+    a0, c0 = snap(ag.actor), snap(crit)
+    ag.update(batches[0])
+    assert all(torch.equal(x, y) for x, y in zip(a0, snap(ag.actor)))  # 1st update: no actor step
+    assert not all(torch.equal(x, y) for x, y in zip(c0, snap(crit)))
+    ag.update(batches[1])
+    a2 = snap(ag.actor)
+    assert not all(torch.equal(x, y) for x, y in zip(a0, a2))  # 2nd: the actor's step
+    twin = agents["compiled"]
+    twin.load_state_dict(ag.state_dict())
+    assert twin.n_updates == 2
+    ag.update(batches[2])
+    assert all(torch.equal(x, y) for x, y in zip(a2, snap(ag.actor)))  # 3rd: none again

@@ -40,6 +40,9 @@ FORMAT = 1  # the layout of a run's result; bump when it changes
 # Options fields that set how a run's numbers are computed, not which (as the device): left out of the
 # key. `solvers.drl.common.KEYLESS_HP` for "hp" (a test checks they agree; read here without torch).
 KEYLESS = {"hp": ("update",)}
+# Options fields added after runs were committed, left out of the key at their default (which is what
+# those runs used), so that the committed runs keep their keys.
+LATE_DEFAULTS = {"hp": {"policy_delay": 1}}
 
 _ROOT = Path(__file__).resolve().parents[2]
 _PACKAGES = ("moisac", "solvers")  # the repository's code; anything else imported is a dependency
@@ -200,7 +203,9 @@ def resolve_run(spec: Spec, method: str, point: dict[str, Any], seed: int) -> Ru
     if m.trains:
         cfg.update(episodes=spec.run["episodes"], eval_every=spec.run["eval_every"])
     if opts is not None:  # less the fields that set how a run's numbers are computed, not which (HParams.update)
-        cfg[m.options.name] = {k: v for k, v in opts.items() if k not in KEYLESS.get(m.options.name, ())}
+        late = LATE_DEFAULTS.get(m.options.name, {})
+        cfg[m.options.name] = {k: v for k, v in opts.items()
+                               if k not in KEYLESS.get(m.options.name, ()) and not (k in late and v == late[k])}
     if m.knowledge:
         cfg["knowledge"] = knowledge
     text = _canonical(cfg)

@@ -93,8 +93,10 @@ def slot_flops(method: str, K: int, update: str, hp: dict | None = None) -> int:
     spec = _spec(method, K, update, 1, hp)
     run = _start(spec)
     agent = run.agent
-    for f in (getattr(agent, "_closs", None), getattr(agent, "_aloss", None)):
-        if f is not None:
+    from .common import Compiled
+
+    for f in vars(agent).values():
+        if isinstance(f, Compiled):
             f.compiled = None  # the same functions, eagerly: the counter sees every operation
     obs = torch.as_tensor(run.obs, dtype=torch.float32)
     a = agent.act(obs, explore=True).numpy().astype(float)

@@ -85,6 +85,9 @@ class HParams:
     """(choice) Transitions collected with uniform random actions before the first update."""
     updates_per_step: int = 1
     """Gradient steps per slot (one, as the paper)."""
+    policy_delay: int = 1
+    """The actor's step (and the soft target update) runs every policy_delay-th gradient step, as TD3's
+    delayed policy updates (Fujimoto et al. 2018); the critic steps every time. 1 is the paper."""
     sac_init_alpha: float = 1.0
     """(choice) SAC's initial temperature, learned towards the target entropy -A."""
     alpha_lr: float = 5e-4
@@ -151,7 +154,7 @@ class HParams:
 
     def validate(self, prefix: str = "hp") -> None:
         pos = ["actor_lr", "critic_lr", "alpha_lr", "batch_size", "buffer_size", "hidden", "diffusion_steps",
-               "f_min", "updates_per_step", "sac_init_alpha", "zeta_alpha", "n_step"]
+               "f_min", "updates_per_step", "policy_delay", "sac_init_alpha", "zeta_alpha", "n_step"]
         for name in pos:
             v = getattr(self, name)
             if not (v > 0 and v == v and v != float("inf")):

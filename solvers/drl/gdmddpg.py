@@ -114,6 +114,9 @@ class GDMDDPG:
         self._critic_pi = critics_pi[0]
         self._closs = Compiled(self._critic_loss, self.compiled, "GDMDDPG's critic loss")
         self._aloss = Compiled(self._actor_loss, self.compiled, "GDMDDPG's actor loss")
+        self._act = Compiled(self._act_core, self.compiled, "GDMDDPG's policy")
+        self.n_updates = 0  # gradient steps taken (hp.policy_delay)
+        self._last_actor_loss = torch.zeros(self.K, dtype=dtype, device=self.device)
 
     # -- policy -----------------------------------------------------------------------------------
     def _noise(self, B: int, gens=None) -> Tensor | None:
@@ -138,10 +141,15 @@ class GDMDDPG:
 
         The diffusion actor is stochastic by design: its chain noise comes from `gens` (default: the
         agent's own streams; evaluation passes separate ones so that it does not shift training)."""
-        a = self._policy(self.actor, obs[:, None, :], gens)[:, 0, :]
-        if explore and self.hp.exploration_noise:
-            eps = randn(self.gens, (self.act_dim,), self.dtype, self.device) * self.noise_sigma
-            a = self.actor.head.perturb(a, eps.clamp(-self.hp.noise_clip, self.hp.noise_clip))
+        noise = self._noise(1, gens)  # the chain's draws first, then the perturbation's
+        eps = randn(self.gens, (self.act_dim,), self.dtype, self.device) if explore and self.hp.exploration_noise else None
+        return self._act(obs, noise, eps)
+
+    def _act_core(self, obs: Tensor, noise: Tensor | None, eps: Tensor | None) -> Tensor:
+        """`act` on its draws: the policy's action, perturbed by sigma^ eps clipped to +-b (Eq. 42) if eps is given."""
+        a = self._policy(self.actor, obs[:, None, :], noise=noise)[:, 0, :]
+        if eps is not None:
+            a = self.actor.head.perturb(a, (eps * self.noise_sigma).clamp(-self.hp.noise_clip, self.hp.noise_clip))
         return a
 
     # -- learning ---------------------------------------------------------------------------------
@@ -156,13 +164,15 @@ class GDMDDPG:
         critic_loss.backward(self._ones)  # = critic_loss.sum().backward(): every agent's own loss
         self.critic_opt.step()
 
-        actor_loss = self._aloss(s, noise_pi)
-        self.actor_opt.zero_grad()
-        actor_loss.backward(self._ones, inputs=self.actor_opt.params)
-        self.actor_opt.step()
-
-        self.soft_update(self.hp.tau)  # critic_t and actor_t
-        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td}
+        self.n_updates += 1
+        if self.n_updates % self.hp.policy_delay == 0:  # every step unless delayed (TD3)
+            actor_loss = self._aloss(s, noise_pi)
+            self.actor_opt.zero_grad()
+            actor_loss.backward(self._ones, inputs=self.actor_opt.params)
+            self.actor_opt.step()
+            self.soft_update(self.hp.tau)  # critic_t and actor_t
+            self._last_actor_loss = actor_loss.detach()
+        return {"critic_loss": critic_loss.detach(), "actor_loss": self._last_actor_loss, "td": td}
 
     def _critic_loss(self, s, a, r, r_beam, s2, d, w, gamma, noise_t) -> tuple[Tensor, Tensor]:
         """(L_Q (K,), |TD error| (K, B) of the (first) total Q, for the PER priorities)."""
@@ -203,7 +213,8 @@ class GDMDDPG:
             "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
             "actor_t": self.actor_t.state_dict(), "critic_t": self.critic_t.state_dict(),
             "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
-            "gens": [g.get_state() for g in self.gens],
+            "gens": [g.get_state() for g in self.gens], "n_updates": self.n_updates,
+            "last_actor_loss": self._last_actor_loss.clone(),
             **({} if self.critic2 is None else {"critic2": self.critic2.state_dict(),
                                                  "critic2_t": self.critic2_t.state_dict()}),
         }
@@ -216,3 +227,6 @@ class GDMDDPG:
         self.critic_opt.load_state_dict(d["critic_opt"])
         for g, st in zip(self.gens, d["gens"]):
             g.set_state(st.cpu())
+        self.n_updates = int(d.get("n_updates", 0))  # checkpoints from before policy_delay: 0
+        if "last_actor_loss" in d:
+            self._last_actor_loss = d["last_actor_loss"].to(self._last_actor_loss)

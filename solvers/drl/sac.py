@@ -61,6 +61,9 @@ class SAC:
             self._q_pi = (frozen_view(self.q1), frozen_view(self.q2))
         self._closs = Compiled(self._critic_loss, self.compiled, "SAC's critic loss")
         self._aloss = Compiled(self._actor_loss, self.compiled, "SAC's actor loss")
+        self._act = Compiled(self._act_core, self.compiled, "SAC's policy")
+        self.n_updates = 0  # gradient steps taken (hp.policy_delay)
+        self._last_actor_loss = torch.zeros(self.K, dtype=dtype, device=self.device)
 
     def _xi(self, B: int, gens=None) -> Tensor:
         return randn(gens or self.gens, (B, self.act_dim), self.dtype, self.device)
@@ -71,7 +74,10 @@ class SAC:
     @torch.no_grad()
     def act(self, obs: Tensor, explore: bool = True, gens=None) -> Tensor:
         """Sample from the policy when exploring; its mean (tanh mu) otherwise."""
-        a, _ = self.actor(obs[:, None, :], self._xi(1, gens) if explore else None)
+        return self._act(obs, self._xi(1, gens) if explore else None)
+
+    def _act_core(self, obs: Tensor, xi: Tensor | None) -> Tensor:
+        a, _ = self.actor(obs[:, None, :], xi)
         return a[:, 0, :]
 
     def update(self, batch) -> dict[str, Tensor]:
@@ -85,19 +91,22 @@ class SAC:
         critic_loss.backward(self._ones)  # = critic_loss.sum().backward(): every agent's own loss
         self.critic_opt.step()
 
-        actor_loss, logp = self._aloss(s, xi_pi, alpha)
-        self.actor_opt.zero_grad()
-        actor_loss.backward(self._ones, inputs=self.actor_opt.params)
-        self.actor_opt.step()
+        self.n_updates += 1
+        if self.n_updates % self.hp.policy_delay == 0:  # the actor and the temperature, unless delayed
+            actor_loss, logp = self._aloss(s, xi_pi, alpha)
+            self.actor_opt.zero_grad()
+            actor_loss.backward(self._ones, inputs=self.actor_opt.params)
+            self.actor_opt.step()
 
-        # L_alpha = -mean_b log_alpha (log pi + target_entropy) is linear in log_alpha: its gradient,
-        # -mean_b (log pi + target_entropy), is set directly (what backward() would give, to rounding).
-        self.alpha_opt.zero_grad()
-        self.log_alpha.grad = -(logp.detach() + self.target_entropy).mean(-1)
-        self.alpha_opt.step()
+            # L_alpha = -mean_b log_alpha (log pi + target_entropy) is linear in log_alpha: its gradient,
+            # -mean_b (log pi + target_entropy), is set directly (what backward() would give, to rounding).
+            self.alpha_opt.zero_grad()
+            self.log_alpha.grad = -(logp.detach() + self.target_entropy).mean(-1)
+            self.alpha_opt.step()
+            self._last_actor_loss = actor_loss.detach()
 
         self.soft_update(self.hp.tau)  # q1_t and q2_t
-        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(), "td": td,
+        return {"critic_loss": critic_loss.detach(), "actor_loss": self._last_actor_loss, "td": td,
                 "alpha": alpha[:, 0]}
 
     def _critic_loss(self, s, a, r, r_beam, s2, d, w, gamma, xi_t, alpha) -> tuple[Tensor, Tensor]:
@@ -130,6 +139,7 @@ class SAC:
             "q1_t": self.q1_t.state_dict(), "q2_t": self.q2_t.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
             "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
             "alpha_opt": self.alpha_opt.state_dict(), "gens": [g.get_state() for g in self.gens],
+            "n_updates": self.n_updates, "last_actor_loss": self._last_actor_loss.clone(),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -141,3 +151,6 @@ class SAC:
             getattr(self, name).load_state_dict(d[name])
         for g, st in zip(self.gens, d["gens"]):
             g.set_state(st.cpu())
+        self.n_updates = int(d.get("n_updates", 0))  # checkpoints from before policy_delay: 0
+        if "last_actor_loss" in d:
+            self._last_actor_loss = d["last_actor_loss"].to(self._last_actor_loss)

@@ -155,6 +155,8 @@ class TrainSpec:
             d["hp"].pop("beam_head")
         for name in KEYLESS_HP:  # how the numbers are computed, not which (as the device)
             d["hp"].pop(name)
+        if self.hp.policy_delay == 1:  # added later: runs without it keep their keys
+            d["hp"].pop("policy_delay")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
