@@ -94,8 +94,9 @@ class RandomAgent:
             g.set_state(st.cpu())
 
 
-def make_agent(spec: "TrainSpec", obs_dim: int, act_dim: int) -> Agent:
-    """The K agents of `spec`: the random method's `RandomAgent`, or a fresh SAC or GDMDDPG."""
+def make_agent(spec: "TrainSpec", obs_dim: int, act_dim: int, compiled: bool | None = None) -> Agent:
+    """The K agents of `spec`: the random method's `RandomAgent`, or a fresh SAC or GDMDDPG.
+    ``compiled``: whether its steps and actions run compiled (None: `compiles(spec)`)."""
     dtype = resolve_dtype(spec.dtype)
     if spec.method == "random":
         return RandomAgent(spec.seeds, act_dim, spec.device, dtype)
@@ -103,7 +104,8 @@ def make_agent(spec: "TrainSpec", obs_dim: int, act_dim: int) -> Agent:
     s0 = spec.scenarios[0]
     layout = (s0.M, s0.N, s0.L) if spec.action_mode == "full" else (0, 0, 0)  # the flight-only action: (v, yaw)
     return cls(obs_dim, act_dim, spec.hp, spec.seeds, lrs=spec.lrs, device=spec.device, dtype=dtype,
-               schedules=spec.schedules, layout=layout, compiled=compiles(spec))
+               schedules=spec.schedules, layout=layout,
+               compiled=compiles(spec) if compiled is None else compiled)
 
 
 def compiles(spec: "TrainSpec") -> bool:

@@ -153,7 +153,10 @@ def load_agent(out: str | Path, device: str | None = None) -> tuple[TrainSpec, A
         raise CheckpointError(f"{out}: not a readable run directory ({type(e).__name__}: {e})") from None
     spec = TrainSpec.from_dict(d, device)
     env = make_env(spec)
-    agent = make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0])
+    # A loaded agent acts eagerly unless the run asked for the compiled path: a rollout or an evaluation
+    # of a few episodes does not pay for a compile (the same numbers to float rounding).
+    agent = make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0],
+                       compiled=spec.hp.update == "compiled")
     if agent.learns:
         agent.load_state_dict(ck["agent"])
     return spec, agent
