@@ -275,12 +275,22 @@ class Compiled:
     fails (no C++ compiler, an unsupported op) the first call runs it eagerly instead, warns once, and
     every later call stays eager, with the same numbers to float rounding."""
 
+    RECOMPILE_LIMIT = 256  # graphs of one function (one per agent object and input shape) before dynamo gives up
     backend = "inductor"  # torch.compile's backend (tests use "aot_eager" where inductor's C++ build adds nothing)
 
     def __init__(self, fn, enabled: bool, name: str):
         self.fn, self.name = fn, name
         self.compiled = torch.compile(fn, dynamic=False, backend=self.backend) if enabled else None
-        if enabled:  # torch's compiler warns of its own deprecated internals: nothing a user can act on
+        if enabled:
+            # Every agent built in one process (a runner worker's jobs, a benchmark) compiles its own
+            # graphs of the same code: raise dynamo's per-code limit of 8 past which it falls back to eager.
+            import torch._dynamo as dynamo
+
+            cfg = dynamo.config
+            for name in ("recompile_limit", "cache_size_limit", "accumulated_recompile_limit"):
+                if hasattr(cfg, name):
+                    setattr(cfg, name, max(getattr(cfg, name), self.RECOMPILE_LIMIT * (4 if "accumulated" in name else 1)))
+            # torch's compiler warns of its own deprecated internals: nothing a user can act on
             import warnings
 
             warnings.filterwarnings("ignore", message=r".*torch\._prims_common\.check", category=FutureWarning)

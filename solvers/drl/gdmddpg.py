@@ -86,6 +86,8 @@ class GDMDDPG:
         self.split = hasattr(self.critic, "parts")
         self.actor.to(self.device)
         self.critic.to(self.device)
+        if hp.actor == "diffusion":  # the chain's step embeddings, a constant, before the copies and any compile
+            self.actor.denoiser.step_embedding(self.actor.steps, self.K, dtype, self.device)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
         pairs = [(self.critic_t, self.critic), (self.actor_t, self.actor)]

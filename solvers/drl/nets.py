@@ -105,6 +105,17 @@ class Denoiser(nn.Module):
         t = self.time_mlp(self._emb[key]).expand(K, B, -1)
         return self.mid(torch.cat([x, t, s], dim=-1))
 
+    def step_embedding(self, steps: Sequence[int], K: int, dtype, device) -> Tensor:
+        """(K, len(steps), t_dim): the sinusoidal embeddings of the steps, a constant computed once
+        (filled before any compile: a compiled graph guards on this cache's contents)."""
+        key = (tuple(steps), dtype, torch.device(device))
+        emb = self._emb.get(key)
+        if emb is None:
+            emb = self._emb[key] = torch.cat(
+                [sinusoidal_embedding(torch.full((K, 1), float(g), dtype=dtype, device=device), self.t_dim)
+                 for g in steps], dim=1)
+        return emb
+
     def bind(self, s: Tensor, steps: Sequence[int]) -> "BoundDenoiser":
         """eps(x, g) = forward(x, g, s) for the steps g in `steps`, with what does not change along a
         reverse chain computed once: the time MLP of all the steps (one batched call) and the parts of
@@ -112,13 +123,7 @@ class Denoiser(nn.Module):
         [x, t, s] is: [x, t, s] W + b = x W_x + (t W_t + s W_s + b). The same function as `forward`,
         to floating-point rounding, in fewer and smaller operations."""
         K, B, S = s.shape
-        steps = tuple(steps)
-        key = (steps, s.dtype, s.device)
-        emb = self._emb.get(key)
-        if emb is None:  # (K, len(steps), t_dim), constant
-            emb = self._emb[key] = torch.cat(
-                [sinusoidal_embedding(torch.full((K, 1), float(g), dtype=s.dtype, device=s.device), self.t_dim)
-                 for g in steps], dim=1)
+        emb = self.step_embedding(steps, K, s.dtype, s.device)
         t = batched_mlp(emb, self.time_mlp.params())  # (K, G, 8): the time MLP of every step
         p = self.mid.params()
         b1, w1 = p[0], p[1]
