@@ -165,3 +165,27 @@ def test_policy_delay_steps_the_actor_every_dth_update_and_resumes(method):
     assert twin.n_updates == 2
     ag.update(batches[2])
     assert all(torch.equal(x, y) for x, y in zip(a2, snap(ag.actor)))  # 3rd: none again
+
+
+def test_bench_train_prints_the_issue_line_per_method_and_K(monkeypatch, capsys):
+    """`python -m moisac.bench train` times the real loop; here at tiny sizes (T = 10, 16 wide) and with
+    torch.compile replaced by the identity (the compiled path is tested above), for the form of its lines:
+    METHOD K=k slots_per_s=S baseline_slots_per_s=B gflops=G peak_gflops=P peak_frac=F, with positive
+    numbers and F = G / P."""
+    import re
+
+    from solvers.drl import bench
+
+    monkeypatch.setattr(bench, "T", 10)
+    monkeypatch.setattr(bench, "CONVERGE_SIZES", {"hidden": 16, "batch_size": 8, "buffer_size": 256})
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
+    lines = bench.run(methods=("ddpg",), Ks=(2,), episodes=1)
+    assert lines == [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("ddpg ")]
+    num = r"([0-9.]+(?:e-?[0-9]+)?)"
+    pat = re.compile(rf"^ddpg K=(\d+) slots_per_s=(\d+) baseline_slots_per_s=(\d+) gflops={num} "
+                     rf"peak_gflops={num} peak_frac={num} ")
+    assert len(lines) == 1
+    m = pat.match(lines[0])
+    assert m and int(m[1]) == 2 and int(m[2]) > 0 and int(m[3]) > 0, lines[0]
+    g, p, f = float(m[4]), float(m[5]), float(m[6])
+    assert g > 0 and p > 0 and abs(f - g / p) <= 1e-2 * f  # F printed to 3 digits

@@ -15,7 +15,7 @@ and prints one line per (method, K)::
 * G is the achieved GFLOP/s of the product path: its FLOPs per loop step (one ``act`` and one
   ``update``, counted by torch's FlopCounterMode on the same agent run eagerly: the same arithmetic)
   times its loop steps per second. P is the single-thread fp32 matmul peak (1024^3), measured in the
-  same run, the best of a measurement before and one after; F = G / P.
+  same run, before the loops (it is measured again after them, and printed, to show the drift); F = G / P.
 
 Caveat: the bench's replay buffer holds only a few hundred transitions, so RPER's cumulative sum over
 its window (up to F_u = B_max = 100,000 entries early in a long run) costs less here than in a long run.
@@ -121,24 +121,22 @@ def run(methods: Sequence[str] = ("ddpg", "sac", "gdmddpg"), Ks: Sequence[int] =
     print(f"bench train: the real training loop at converge sizes {CONVERGE_SIZES}, T = {T}, one update per slot; "
           f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); {WARMUP_EPISODES} warm-up episodes, "
           f"then {episodes} timed (1 at K >= 64); product path update=compiled, baseline update=eager", flush=True)
-    rows = []
+    lines = []
     for method in methods:
         for K in Ks:
             n = 1 if K >= 64 else episodes
             s = loop_rate(method, K, "compiled", n)
             b = loop_rate(method, K, "eager", n)
-            rows.append((method, K, s, b, slot_flops(method, K, "compiled"), slot_flops(method, K, "eager")))
-    peak = max(peak0, matmul_peak_gflops())
-    lines = []
-    for method, K, s, b, f_new, f_old in rows:
-        g = f_new * s / K / 1e9  # FLOPs per loop step x loop steps per second
-        line = (f"{method} K={K} slots_per_s={s:.0f} baseline_slots_per_s={b:.0f} gflops={g:.2f} "
-                f"peak_gflops={peak:.1f} peak_frac={g / peak:.3f} speedup={s / b:.2f} "
-                f"mflop_per_slot={f_new / K / 1e6:.1f} baseline_mflop_per_slot={f_old / K / 1e6:.1f} "
-                f"baseline_gflops={f_old * b / K / 1e9:.2f}")
-        print(line, flush=True)
-        lines.append(line)
-    print(f"(matmul peak: {peak0:.1f} GFLOP/s before the runs, {matmul_peak_gflops():.1f} after)", flush=True)
+            f_new, f_old = slot_flops(method, K, "compiled"), slot_flops(method, K, "eager")
+            g = f_new * s / K / 1e9  # FLOPs per loop step x loop steps per second
+            line = (f"{method} K={K} slots_per_s={s:.0f} baseline_slots_per_s={b:.0f} gflops={g:.4g} "
+                    f"peak_gflops={peak0:.1f} peak_frac={g / peak0:.3g} speedup={s / b:.2f} "
+                    f"mflop_per_slot={f_new / K / 1e6:.1f} baseline_mflop_per_slot={f_old / K / 1e6:.1f} "
+                    f"baseline_gflops={f_old * b / K / 1e9:.2f}")
+            print(line, flush=True)  # as measured: a stopped run keeps its lines
+            lines.append(line)
+    print(f"(matmul peak: {peak0:.1f} GFLOP/s before the runs, the P of every line; {matmul_peak_gflops():.1f} after)",
+          flush=True)
     return lines
 
 
