@@ -235,11 +235,11 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
     lr.add_argument("--methods", default="ddpg,sac,gdmddpg", help="comma-separated DRL methods (default ddpg,sac,gdmddpg)")
     lr.add_argument("--seeds", type=int, default=2, help="agents (seeds 0..N-1) per method (default 2)")
     lr.add_argument("--slots", type=int, default=None,
-                    help="training slots per agent (default: the learn profile's 200000)")
+                    help="training slots per agent (default: the converge profile's 200000)")
     lr.add_argument("--horizon", type=int, default=100, help="slots per episode T (default 100)")
     lr.add_argument("--eval-episodes", type=int, default=5, help="evaluation episodes per seed (default 5)")
     lr.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
-                    help="hyperparameter override (repeatable), over the learn profile's hidden=64 batch_size=64 updates_per_step=2")
+                    help="hyperparameter override (repeatable), over the converge profile's hidden=64 batch_size=64")
     lr.add_argument("--out", default=None,
                     help="keep the run directories here (default: a temporary folder); a killed run resumes from it")
     lr.add_argument("--workers", type=_int_at_least(1), default=1,
@@ -272,7 +272,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     from .cli import parse_overrides
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    budget = {"slots": args.slots} if args.slots else {}  # default: the learn profile's
+    budget = {"slots": args.slots} if args.slots else {}  # default: the converge profile's
     _call("learn", methods, args.seeds, horizon=args.horizon, eval_episodes=args.eval_episodes,
           hp=parse_overrides(args.hp), out=args.out, workers=args.workers, eval_every=args.eval_every, **budget)
     return 0

@@ -232,21 +232,17 @@ def test_bench_learn_prints_one_line_per_method(capsys):
     assert re.match(pat, lines[2]).group(2) != "n/a"
 
 
-def test_bench_learn_defaults_are_the_learn_profile():
-    """`bench learn`'s defaults are what studies/profiles.toml [learn] trains: its training slots per agent
-    (episodes x T) and its hp (a run of the bench is a run of the profile, not a differently sized agent);
-    the learn profile is the converge profile with two gradient steps per slot."""
+def test_bench_learn_defaults_are_the_converge_profile():
+    """`bench learn`'s defaults are what studies/profiles.toml [converge] trains: its training slots per agent
+    (episodes x T) and its hp (a run of the bench is a run of the profile, not a differently sized agent)."""
     import tomllib
     from pathlib import Path
 
-    from solvers.drl.learn_bench import CONVERGE_HP, CONVERGE_SLOTS, LEARN_HP
+    from solvers.drl.learn_bench import CONVERGE_HP, CONVERGE_SLOTS
 
-    profiles = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "profiles.toml").read_text())
-    conv, learn = profiles["converge"], profiles["learn"]
-    for p in (conv, learn):
-        assert p["run"]["episodes"] * p["scenario"]["horizon.slots"] == CONVERGE_SLOTS
+    conv = tomllib.loads((Path(__file__).resolve().parents[1] / "studies" / "profiles.toml").read_text())["converge"]
+    assert conv["run"]["episodes"] * conv["scenario"]["horizon.slots"] == CONVERGE_SLOTS
     assert conv["hp"] == CONVERGE_HP
-    assert learn["hp"] == LEARN_HP == {**CONVERGE_HP, "updates_per_step": 2}
 
 
 def test_bench_learn_workers_print_the_same_lines(capsys):

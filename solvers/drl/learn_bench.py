@@ -11,10 +11,9 @@ fraction of the greedy policy's action entries at +-1, `solvers.drl.diagnose.act
 random policy and the per-slot convex baseline with LoS knowledge (``ao-hover``, what the DRL state
 implies about the channel) are measured in the same run, on the same episodes.
 
-The defaults are the learn profile's (``studies/profiles.toml [learn]``): `CONVERGE_SLOTS` training
-slots of T = 100 per agent and its hyperparameters `LEARN_HP`: the converge profile's `CONVERGE_HP`
-(networks 64 wide, batch 64) with two gradient steps per slot (``hp`` is merged over them;
-``--hp updates_per_step=1`` is the converge profile). On a 2-core CPU that is hours per method, so ``--slots`` sets a smaller
+The defaults are the converge profile's (``studies/profiles.toml [converge]``): `CONVERGE_SLOTS`
+training slots of T = 100 per agent and its hyperparameters `CONVERGE_HP` (networks 64 wide, batch 64;
+``hp`` is merged over them). On a 2-core CPU that is hours per method, so ``--slots`` sets a smaller
 budget and ``workers`` trains the methods in that many processes at once (the lines are printed in the
 same order either way; each job is the same, so the numbers do not depend on ``workers``). With ``out``
 kept, a killed run resumes from its checkpoints. Nothing here asserts anything: it prints what it measures.
@@ -29,11 +28,10 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["run", "CONVERGE_SLOTS", "CONVERGE_HP", "LEARN_HP"]
+__all__ = ["run", "CONVERGE_SLOTS", "CONVERGE_HP"]
 
 CONVERGE_SLOTS = 200_000  # the converge profile: training slots per agent (issue 10)
 CONVERGE_HP = {"hidden": 64, "batch_size": 64}  # the converge profile's hp (a test checks profiles.toml agrees)
-LEARN_HP = {**CONVERGE_HP, "updates_per_step": 2}  # the learn profile's (choice, issue 34; a test checks it too)
 
 
 def _line(name: str, rows: list[dict], saturated: float | None) -> str:
@@ -69,14 +67,14 @@ def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon
         workers: int = 1, eval_every: int = 0) -> list[str]:
     """Train and evaluate each method; print and return the lines (see the module docstring).
 
-    hp: overrides merged over `LEARN_HP`; workers: methods trained at once, in separate processes;
+    hp: overrides merged over `CONVERGE_HP`; workers: methods trained at once, in separate processes;
     eval_every: also evaluate every that many episodes (the run's eval.csv curve; 0: only at the end)."""
     from moisac.scenario import Scenario
 
     sc = Scenario().with_overrides({"horizon.slots": int(horizon)})
     episodes = max(1, int(slots) // int(horizon))
     seed_list = tuple(range(int(seeds)))
-    hp = {**LEARN_HP, **(hp or {})}
+    hp = {**CONVERGE_HP, **(hp or {})}
     root = Path(out) if out else Path(tempfile.mkdtemp(prefix="moisac-learn-"))
     print(f"bench learn: default scenario, T = {horizon}, {episodes} episodes ({episodes * horizon} training slots) "
           f"per agent, {len(seed_list)} seeds, {eval_episodes} evaluation episodes per seed, hp {hp}, "
