@@ -109,11 +109,10 @@ class GDMDDPG:
         if layout is not None and hp.beam_noise_scale != 1.0:
             self.noise_sigma[:-2] *= hp.beam_noise_scale
         self.compiled = hp.update == "compiled" if compiled is None else bool(compiled)
-        critics_pi = (self.critic,)  # what the actor's loss reads: the critic, or a frozen view of it
         if self.compiled:
             use_real_arithmetic(*(m for m in (self.critic, self.critic_t, self.critic2, self.critic2_t) if m is not None))
-            critics_pi = (frozen_view(self.critic),)
-        self._critic_pi = critics_pi[0]
+        # What the actor's loss reads: the critic, or (compiled) a frozen view of it (nets.frozen_view).
+        self._critic_pi = frozen_view(self.critic) if self.compiled else self.critic
         self._closs = Compiled(self._critic_loss, self.compiled, "GDMDDPG's critic loss")
         self._aloss = Compiled(self._actor_loss, self.compiled, "GDMDDPG's actor loss")
         self._act = Compiled(self._act_core, self.compiled, "GDMDDPG's policy")
