@@ -287,9 +287,9 @@ class Compiled:
             import torch._dynamo as dynamo
 
             cfg = dynamo.config
-            for name in ("recompile_limit", "cache_size_limit", "accumulated_recompile_limit"):
-                if hasattr(cfg, name):
-                    setattr(cfg, name, max(getattr(cfg, name), self.RECOMPILE_LIMIT * (4 if "accumulated" in name else 1)))
+            for limit in ("recompile_limit", "cache_size_limit", "accumulated_recompile_limit"):
+                if hasattr(cfg, limit):
+                    setattr(cfg, limit, max(getattr(cfg, limit), self.RECOMPILE_LIMIT * (4 if "accumulated" in limit else 1)))
             # torch's compiler warns of its own deprecated internals: nothing a user can act on
             import warnings
 
