@@ -217,8 +217,13 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--K", type=_int_at_least(1), nargs="+", default=[1, 16, 64], help="agent counts (default 1 16 64)")
     t.add_argument("--episodes", type=_int_at_least(1), default=2,
                    help="timed episodes of T = 100 per measurement, after 2 warm-up episodes (default 2; 1 at K >= 64)")
+    t.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
+                   help="hyperparameter of the product path only (repeatable), as joint_step=true; the baseline "
+                        "keeps the preset's")
+    t.add_argument("--repeat", type=_int_at_least(1), default=2,
+                   help="measurements of each path, taken in turn, the best of each kept (default 2)")
     t.set_defaults(func=lambda a: _call("train", tuple(m.strip() for m in a.methods.split(",") if m.strip()),
-                                        tuple(a.K), a.episodes))
+                                        tuple(a.K), a.episodes, _hp(a.hp), a.repeat))
     pc = sub.add_parser("paper-cost", help="cost of one paper-profile training run (4500 episodes of T = 100)")
     pc.add_argument("--methods", nargs="+", default=["gdmddpg", "ddpg", "sac"])
     pc.add_argument("--K", type=int, nargs="+", default=[1, 4])
@@ -266,6 +271,12 @@ def _int_at_least(low: int) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {v}")
         return v
     return parse
+
+
+def _hp(items: Sequence[str]) -> dict:
+    from .cli import parse_overrides
+
+    return parse_overrides(list(items))
 
 
 def _cmd_learn(args: argparse.Namespace) -> int:

@@ -1,18 +1,22 @@
-"""The `moisac` command line. Verbs: `demo`, `train`, `diagnose`, `study run|status|plot|table`, `reproduce`.
+"""The `moisac` command line. Verbs: `demo`, `train`, `diagnose`, `study list|run|status|plot|table`,
+`reproduce`; `moisac --version`.
 
 Bad input (an unknown scenario field, an impossible value) is reported in one line naming the field,
-with exit status 2 and no traceback.
+with exit status 2 and no traceback. Ctrl-C prints one line ("interrupted at episode N; rerun the same
+command to resume" where a training run saved its checkpoint) and exits with status 130.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 import tomllib
 from typing import Any, Sequence
 
 import numpy as np
 
+from .names import pick_name
 from .scenario import ConfigError, Scenario
 
 __all__ = ["main", "parse_overrides"]
@@ -73,18 +77,25 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    """Train K agents of one method (K = --seeds, seeds --seed .. --seed+K-1) as one batched job.
-
-    Writes spec.json, episodes.csv, eval.csv and checkpoint.pt into --out; run the same command again
-    to resume a killed job from its last checkpoint. A method that does not train (the per-slot convex
-    baselines, the closed form, the NSGA reference) runs its evaluation episodes instead: spec.json,
-    eval.csv (and front.csv for a reference method)."""
+    """Train K agents of one method (K = --seeds, seeds --seed .. --seed+K-1) as one batched job into
+    --out (spec.json, episodes.csv, eval.csv, checkpoint.pt); the same command again resumes it (Ctrl-C
+    saves a checkpoint first). A method that does not train runs its evaluation episodes instead."""
     from pathlib import Path
 
     from solvers import api
 
-    if args.algo not in api.REGISTRY:
-        raise ConfigError("--algo", args.algo, f"one of {list(api.REGISTRY)}")
+    if args.list_methods:
+        print(f"methods (solvers.api.REGISTRY):\n{api.describe_methods()}")
+        return 0
+    if args.algo is not None:  # case-insensitive, a close name suggested
+        args.algo = pick_name("--algo", args.algo, list(api.REGISTRY), "method",
+                              "all of them: moisac train --list-methods")
+    if args.list_hp:
+        print(hp_table(args.algo))
+        return 0
+    missing = [f for f, v in (("--algo", args.algo), ("--out", args.out)) if v is None]
+    if missing:
+        args.parser.error(f"the following arguments are required: {', '.join(missing)}")
     m = api.method(args.algo)
     if not m.trains:
         return _run_baseline(args)
@@ -97,6 +108,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     job = api.Job(args.algo, (sc,) * len(seeds), seeds, episodes=args.episodes, hp=parse_overrides(args.hp or []),
                   eval_episodes=args.eval_episodes, eval_every=args.eval_every, device=device,
                   checkpoint_every=args.checkpoint_every, dtype=args.dtype, resume=not args.no_resume)
+    from .runner.cli import gradient_steps_note
+
+    note = gradient_steps_note(job)  # a budget that ends before learning starts: warn, then run as asked
+    if note:
+        print(f"moisac: warning: {note}; train for --episodes {note.min_episodes} or more, or set "
+              f"--hp {note.binding}", file=sys.stderr)
     try:
         res = api.run(job, args.out, progress=not args.quiet)
     except api.CheckpointError as e:
@@ -213,32 +230,80 @@ def _print_eval(method: str, what: str, K: int, out: str, rows: list[dict]) -> N
               f"{r['penalties']:>11.1f}")
 
 
-def _method_names() -> list[str]:
+def _version() -> str:
+    """The installed package's version (its metadata), else `moisac.__version__`."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("moisac")
+    except PackageNotFoundError:
+        from . import __version__
+
+        return __version__
+
+
+def _type_name(t: Any) -> str:
+    import typing
+
+    if typing.get_origin(t) is typing.Literal:
+        return "|".join(map(str, typing.get_args(t)))
+    return getattr(t, "__name__", str(t).replace("typing.", ""))
+
+
+def hp_table(algo: str | None = None, width: int = 100) -> str:
+    """The options of a method as `moisac train --list-hp` prints them: name, type, the value the
+    method's preset uses (marked * where it is not the options type's own default) and the meaning.
+    Without `algo`, the defaults of the DRL hyperparameters (`HParams`)."""
+    import dataclasses
+    import textwrap
+
     from solvers import api
 
-    return list(api.REGISTRY)
+    opts = api.HP if algo is None else api.method(algo).options
+    if opts is None:
+        return f"{algo}: no options (--hp): the method has no hyperparameters"
+    base = dataclasses.asdict(opts.build({}))
+    used = base if algo is None else opts.resolve(dict(api.method(algo).settings))
+    docs = getattr(api, "hp_docs", dict)() if opts is api.HP else {}  # {name: one-line doc}
+    hints = opts.hints()
+    rows = [(k, _type_name(hints.get(k, type(v))), repr(used[k]) + (" *" if used[k] != base[k] else ""))
+            for k, v in base.items()]
+    w = [max(len(r[i]) for r in rows + [("name", "type", "default")]) for i in range(3)]
+    indent = sum(w) + 6
+    title = (f"hyperparameters of {algo} (--hp NAME=VALUE), at the values its preset uses" if opts is api.HP and algo
+             else f"options of {algo} (a study file's [{opts.name}] table), at the values it uses" if algo else
+             "hyperparameters of the DRL methods (--hp NAME=VALUE), at HParams' defaults\n(each method's preset "
+             "sets some: `moisac train --algo METHOD --list-hp` shows them)")
+    lines = [title, f"{'name':<{w[0]}}  {'type':<{w[1]}}  {'default':<{w[2]}}  meaning", "-" * width]
+    for name, typ, default in rows:
+        doc = textwrap.wrap(docs.get(name, ""), max(width - indent, 30)) or [""]
+        lines.append(f"{name:<{w[0]}}  {typ:<{w[1]}}  {default:<{w[2]}}  {doc[0]}".rstrip())
+        lines += [" " * indent + d for d in doc[1:]]
+    changed = [f"{k}={base[k]!r}" for k in base if used[k] != base[k]]
+    if changed:
+        lines.append(f"* set by the {algo} preset; the default without it: {', '.join(changed)}")
+    return "\n".join(lines)
 
 
 def _train_epilog() -> str:
+    """The methods by family, names only (`--list-methods` gives one line each)."""
+    import textwrap
+
     from solvers import api
 
-    return (f"methods (solvers.api.REGISTRY):\n{api.describe_methods()}\n\n"
-            f"hyperparameters of the DRL methods (--hp NAME=VALUE):\n{api.hp_help()}")
-
-
-class _ListHP(argparse.Action):
-    def __init__(self, option_strings, dest, **kw):
-        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        from solvers import api
-
-        print(api.hp_help())
-        parser.exit(0)
+    fams: dict[str, list[str]] = {}
+    for n, m in api.REGISTRY.items():
+        fams.setdefault(m.family, []).append(n)
+    short = {"drl": "DRL (trained)", "convex": "convex (evaluated)", "heuristic": "closed form",
+             "reference": "NSGA reference"}
+    text = "; ".join(f"{short.get(f, f)}: {', '.join(ns)}" for f, ns in fams.items())
+    return ("methods: " + "\n".join(textwrap.wrap(text, 78, subsequent_indent="  ", break_on_hyphens=False)) +
+            "\nmore: --list-methods (one line each), --algo METHOD --list-hp (its hyperparameters)")
 
 
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose epilog may be built when the help is shown (``epilog_fn``)."""
+    """An ArgumentParser whose epilog may be built when the help is shown (``epilog_fn``) and whose
+    usage errors are one line, ``moisac: error: moisac train: ... (moisac train --help)``, exit 2."""
 
     def format_help(self) -> str:
         fn = getattr(self, "epilog_fn", None)
@@ -246,9 +311,35 @@ class _Parser(argparse.ArgumentParser):
             self.epilog = fn()
         return super().format_help()
 
+    def error(self, message: str):
+        import difflib
+        import re
+
+        m = re.search(r"invalid choice: '(.*?)' \(choose from (.*)\)", message)  # a verb, an option's choice
+        close = m and difflib.get_close_matches(m.group(1).lower(), re.findall(r"'(.*?)'", m.group(2)), n=1)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        self.exit(2, f"moisac: error: {self.prog}: {message}{hint} (see {self.prog} --help)\n")
+
+
+def _unrecognized(parser: argparse.ArgumentParser, args: argparse.Namespace, extra: list[str]) -> None:
+    """Refuse arguments no parser took, in one line, with the closest flag of the verb they followed."""
+    import difflib
+
+    leaf = getattr(args, "_leaf", parser)
+    flags = [f for f in leaf._option_string_actions if f.startswith("--")]
+    bad = next((a for a in extra if a.startswith("-")), extra[0])
+    close = difflib.get_close_matches(bad.split("=")[0], flags, n=1, cutoff=0.6)
+    hint = f"; did you mean {close[0]}?" if close else ""
+    leaf.error(f"unrecognized argument{'s' * (len(extra) > 1)} {' '.join(extra)}{hint}")
+
+
+def _narrow(prog: str) -> argparse.HelpFormatter:
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=26)
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="moisac", description="Multi-objective low-altitude IRS-assisted ISAC toolkit.")
+    p = _Parser(prog="moisac", description="Multi-objective low-altitude IRS-assisted ISAC toolkit.")
+    p.add_argument("--version", action="version", version=f"moisac {_version()}")
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB", parser_class=_Parser)
     d = sub.add_parser("demo", help="one episode of a random and a sensing-optimal policy, metrics printed",
                        description=_cmd_demo.__doc__)
@@ -259,28 +350,30 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_demo)
 
     t = sub.add_parser("train", help="train a DRL method, or run a baseline's evaluation episodes",
-                       description=_cmd_train.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    t.epilog_fn = _train_epilog  # built when the help is shown (the hyperparameters import torch)
-    t.add_argument("--algo", required=True, metavar="METHOD",
-                   help="one of the methods listed below: " + " | ".join(_method_names()))
-    t.add_argument("--list-hp", action=_ListHP, help="list every DRL hyperparameter (--hp NAME=VALUE) with its type, "
-                                                      "default and meaning, and exit")
+                       description=inspect.cleandoc(_cmd_train.__doc__), formatter_class=_narrow,
+                       usage="moisac train --algo METHOD --out DIR [--episodes N] [--seeds K] [options]")
+    t.epilog_fn = _train_epilog  # built when the help is shown
+    t.add_argument("--algo", metavar="METHOD", help="the method (required; listed below)")
+    t.add_argument("--out", metavar="DIR", help="run directory (required; resumed if it holds a checkpoint)")
+    t.add_argument("--episodes", type=int, default=200, metavar="N", help="training episodes (default 200)")
+    t.add_argument("--seed", type=int, default=0, metavar="N", help="first seed (default 0)")
+    t.add_argument("--seeds", type=int, default=1, metavar="K", help="agents (seeds) trained at once (default 1)")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override: bs.power_dbm=35")
+    t.add_argument("--hp", action="append", metavar="KEY=VALUE", help="hyperparameter override: actor_lr=1e-4")
+    t.add_argument("--list-hp", action="store_true",
+                   help="the hyperparameters at --algo's preset values, with their meaning; exit")
+    t.add_argument("--list-methods", action="store_true", help="every method with one line; exit")
     t.add_argument("--knowledge", default="full", choices=["full", "los"],
-                   help="per-slot convex baselines and NSGA: solve on the slot's full channel or on its LoS part only "
-                        "(default full)")
-    t.add_argument("--episodes", type=int, default=200, help="training episodes (default 200; the paper: 4500)")
-    t.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    t.add_argument("--seeds", type=int, default=1, help="number of agents/seeds trained at once (default 1)")
-    t.add_argument("--out", required=True, help="run directory (created; resumed if it holds a checkpoint)")
-    t.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, e.g. bs.power_dbm=35")
-    t.add_argument("--hp", action="append", metavar="KEY=VALUE", help="hyperparameter override, e.g. actor_lr=1e-4")
-    t.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
-    t.add_argument("--dtype", default="float32", choices=["float32", "float64"])
-    t.add_argument("--eval-every", type=int, default=10, help="episodes between evaluations (default 10)")
-    t.add_argument("--eval-episodes", type=int, default=3, help="episodes per evaluation (default 3)")
-    t.add_argument("--checkpoint-every", type=int, default=10, help="episodes between checkpoints (default 10)")
+                   help="convex/NSGA: the slot's full channel or its LoS part")
+    t.add_argument("--device", default="cpu", metavar="DEV", help="torch device: cpu (default), cuda")
+    t.add_argument("--dtype", default="float32", choices=["float32", "float64"], help="(default float32)")
+    t.add_argument("--eval-every", type=int, default=10, metavar="N", help="episodes between evaluations (10)")
+    t.add_argument("--eval-episodes", type=int, default=3, metavar="N", help="episodes per evaluation (3)")
+    t.add_argument("--checkpoint-every", type=int, default=10, metavar="N",
+                   help="episodes between checkpoints (10)")
     t.add_argument("--no-resume", action="store_true", help="start afresh even if --out holds a checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(parser=t)
     t.set_defaults(func=_cmd_train)
 
     g = sub.add_parser("diagnose", help="a trained DRL run's critic, action gradients and saturation, measured",
@@ -298,7 +391,17 @@ def build_parser() -> argparse.ArgumentParser:
     from .runner.cli import add_parsers  # the study and reproduce verbs
 
     add_parsers(sub)
+    _mark_leaves(p)
     return p
+
+
+def _mark_leaves(p: argparse.ArgumentParser) -> None:
+    """Every verb's parser records itself as ``args._leaf`` (what `_unrecognized` suggests flags from)."""
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sp in dict.fromkeys(a.choices.values()):
+                sp.set_defaults(_leaf=sp)
+                _mark_leaves(sp)
 
 
 _FLAGS = {"eval_episodes": "--eval-episodes", "eval_every": "--eval-every", "checkpoint_every": "--checkpoint-every",
@@ -319,9 +422,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     ``moisac: error: ...`` and return 2, without a traceback."""
     from .atomic import StorageError
 
-    args = build_parser().parse_args(argv)
     try:
+        parser = build_parser()
+        args, extra = parser.parse_known_args(argv)
+        if extra:
+            _unrecognized(parser, args, extra)
         return args.func(args)
+    except BrokenPipeError:  # `moisac train --list-hp | head`: the reader left; nothing to report
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except KeyboardInterrupt as e:  # Ctrl-C: a training run saved its checkpoint (solvers.drl.interrupt)
+        print(f"moisac: {e}" if str(e) else "moisac: interrupted; rerun the same command to resume",
+              file=sys.stderr)
+        return 130
     except ConfigError as e:
         print(f"moisac: error: {_flag_message(e)}", file=sys.stderr)
         return 2

@@ -36,7 +36,7 @@ def energy_bounds(uav: UAV, slot_duration: float) -> tuple[float, float]:
     """(E_min, E_max) of one slot over speeds 0..V_max: E' = (E_max - E)/(E_max - E_min) lies in [0, 1].
 
     P(v) falls then rises, so its maximum on [0, V_max] is at an end point: P(V_max) for the paper's
-    V_max = 30 m/s (MODEL.md's E_max), P(0) for a slow UAV.
+    V_max = 30 m/s (docs/model.md's E_max), P(0) for a slow UAV.
     """
     f = lambda v: float(physics.propulsion_power(v, uav))  # noqa: E731
     res = minimize_scalar(f, bounds=(0.0, uav.v_max), method="bounded", options={"xatol": 1e-9})

@@ -1,7 +1,7 @@
 """The system model of the paper (Section II), as pure numpy functions.
 
 Every function broadcasts over any leading batch dimensions ("...": slots, environments, agents).
-Shapes follow `MODEL.md`: M BS antennas, N users, L = Lx*Ly IRS elements. Complex arrays are
+Shapes follow `docs/model.md`: M BS antennas, N users, L = Lx*Ly IRS elements. Complex arrays are
 complex128. Names, argument orders and return shapes here are the public API.
 
 Conventions (one everywhere): for a unit direction `k` from an array towards a far point,

@@ -1,6 +1,6 @@
 """The scenario: every number of the system model in one frozen dataclass tree.
 
-`Scenario()` is the paper's scenario as `MODEL.md` pins it down. Fields marked *(choice)* in their
+`Scenario()` is the paper's scenario as `docs/model.md` pins it down. Fields marked *(choice)* in their
 comment are this project's assumptions where the paper is silent; they are ordinary fields, so any
 of them can be overridden::
 
@@ -77,7 +77,7 @@ def _count(x: Any, hi: int) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool) and 1 <= x <= hi
 
 
-# Ranges with physical sense (issue 12): beyond them the model overflows or means nothing.
+# Ranges with physical sense (validation at the boundary): beyond them the model overflows or means nothing.
 POWER_DBM = (-30.0, 60.0)  # P_max: 1 uW .. 1 kW
 NOISE_DBM = (-200.0, 30.0)  # sigma^2
 MAX_SLOTS = 100_000  # T

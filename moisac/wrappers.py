@@ -2,8 +2,9 @@
 weight-conditioned MDP. Both keep the wrapped environment's observations, infos (same keys), seeding,
 NEXT_STEP autoreset and random-state API (`rng_states` / `set_rng_states`, `needs_reset`).
 
-`FlightOnlyVecEnv` (issue 4's hybrid): the agent's action is only ``(speed, yaw)`` in ``[-1, 1]^2``,
-decoded like the last two entries of the full action (``v = (a + 1)/2 V_max``, ``yaw = pi a``). Every
+`FlightOnlyWrapper` (the flight-only hybrid, beyond the paper; `solvers.convex.hybrid.FlightOnlyVecEnv`
+is it with the per-slot solver as its beamformer): the agent's action is only ``(speed, yaw)`` in
+``[-1, 1]^2``, decoded like the last two entries of the full action (``v = (a + 1)/2 V_max``, ``yaw = pi a``). Every
 slot, for each copy, it
 
 1. places the slot exactly as the MDP will: the move of Eq. 15 from the decoded (v, yaw), clipped to
@@ -20,7 +21,7 @@ slot, for each copy, it
 4. encodes the full action with `moisac.mdp.encode_action` (the agent's two entries kept as they are)
    and steps the wrapped environment, which scores it exactly as any method's.
 
-`ZetaConditionedVecEnv` (issue 6): one training covers every reward weight zeta. The paper trains one
+`ZetaConditionedVecEnv` (weight conditioning, beyond the paper): one training covers every reward weight zeta. The paper trains one
 GDMDDPG agent per weight vector zeta (Fig. 9); conditioned-network multi-objective RL feeds the weight to
 the networks and trains on many weights at once, so that one agent answers for any zeta afterwards
 (Abels, Roijers, Lenaerts, Nowe, Steckelmacher, "Dynamic weights in multi-objective deep reinforcement
@@ -66,7 +67,7 @@ from . import physics
 from .mdp import BatchMDP, decode_action, encode_action
 from .vec import BatchedIRSISACEnv, copy_seeds
 
-__all__ = ["FlightOnlyVecEnv", "Beamformer", "KNOWLEDGE", "ZetaConditionedVecEnv", "MODES", "ZETA_STREAM"]
+__all__ = ["FlightOnlyWrapper", "Beamformer", "KNOWLEDGE", "ZetaConditionedVecEnv", "MODES", "ZETA_STREAM"]
 
 KNOWLEDGE = ("los", "full")
 
@@ -74,7 +75,7 @@ KNOWLEDGE = ("los", "full")
 Beamformer = Callable[[physics.Channels], Mapping[str, np.ndarray]]
 
 
-class FlightOnlyVecEnv(VectorEnv):
+class FlightOnlyWrapper(VectorEnv):
     """K copies of the MDP where the agent's action is only (speed, yaw) in [-1, 1]^2 and ``beamformer``
     sets W and theta every slot from the slot's channels (module docstring).
 

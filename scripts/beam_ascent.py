@@ -5,7 +5,7 @@
 On one held-out greedy episode per agent (`moisac diagnose`'s first held-out seeds), at slots t = EVERY/2,
 3 EVERY/2, ... (default EVERY 50: t = 25, 75): Adam ascent (600 steps, lr 0.02, 256 fresh Rician draws every
 50 steps) on the sample mean of r_beam = zeta1 eta1 R + zeta2 eta2 10 log10 G at the agent's position
-(MODEL.md's channels, Eqs. 7, 11, 14, 17, written in torch below), started from the agent's own (W, theta),
+(docs/model.md's channels, Eqs. 7, 11, 14, 17, written in torch below), started from the agent's own (W, theta),
 from the beam of ao-hover's per-slot LoS solver (`solvers.convex.trajectories.solve_slot`) and from 4
 random beams. Every beam is scored on 2,000 fresh draws. Prints one JSON line per slot ([r_beam, rate]
 per start), then the means."""

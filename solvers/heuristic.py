@@ -11,11 +11,11 @@ from typing import Sequence
 import numpy as np
 
 from moisac import physics
-from moisac.mdp import decode_observation, encode_action  # encode_action: re-exported (it lived here)
+from moisac.mdp import decode_observation, encode_action
 from moisac.scenario import Scenario
 from scipy.optimize import minimize_scalar
 
-__all__ = ["RandomPolicy", "SensingOptimalPolicy", "encode_action", "min_power_speed"]
+__all__ = ["RandomPolicy", "SensingOptimalPolicy", "min_power_speed"]
 
 
 def min_power_speed(scenario: Scenario) -> float:
@@ -51,7 +51,7 @@ class SensingOptimalPolicy:
 
     Beamforming: every w_n along alpha_b (the BS beam towards the IRS), phases
     ``theta_l = arg(b_l) - arg(alpha_br_l)``; then ``G = beta_br L^2 M P_max``, the largest G any
-    action reaches at that position (MODEL.md). The UAV flies in a straight line towards ``hover``
+    action reaches at that position (docs/model.md). The UAV flies in a straight line towards ``hover``
     (default: straight above the BS, where beta_br is largest) at the speed of least power, and
     stays there. It knows only positions (the LoS geometry), like the DRL state.
     """

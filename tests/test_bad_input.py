@@ -1,4 +1,4 @@
-"""Every bad input of issue 12 refused cleanly: exit 2, the flag, field or path named, no traceback, and
+"""Every bad input refused cleanly: exit 2, the flag, field or path named, no traceback, and
 nothing stored before changed (every file of the workspace hashed before and after).
 
 Each row is the argv of `moisac` (run in-process through `moisac.cli.main`); ``{run}`` is a finished
@@ -37,7 +37,7 @@ DDPG = ["train", "--algo", "ddpg", "--episodes", "1", "--set", "horizon.slots=3"
 HOVER = ["train", "--algo", "ao-hover", "--set", "horizon.slots=3", "--out", "{run}", "--quiet"]
 
 ROWS = [
-    # Tracebacks instead of errors (issue 12)
+    # Inputs that once gave tracebacks instead of errors
     (["demo", "--episodes", "0"], "--episodes"),
     (["demo", "--episodes", "-2"], "--episodes"),
     (["demo", "--seed", "-5"], "--seed"),
@@ -47,7 +47,7 @@ ROWS = [
     (["study", "plot", "{study}", "--cache", "{cache}", "--out", "{file}/figs"], "{file}/figs"),
     (["study", "table", "{study}", "--cache", "{cache}", "--csv", "{file}/t.csv"], "{file}/t.csv"),
     (["diagnose", "{run}", "--episodes", "1", "--json", "{file}/d.json"], "{file}/d.json"),
-    # Accepted although wrong (issue 12)
+    # Inputs once accepted although wrong
     ([*DDPG, "--eval-episodes", "0"], "--eval-episodes"),
     ([*HOVER, "--eval-episodes", "0"], "--eval-episodes"),
     ([*HOVER, "--seed", "-5"], "--seed"),

@@ -1,4 +1,4 @@
-"""Weight-conditioned GDMDDPG (issue 6): the zeta-conditioned environment, exact resume, evaluate_weights,
+"""Weight-conditioned GDMDDPG (beyond the paper): the zeta-conditioned environment, exact resume, evaluate_weights,
 and a short training whose one policy follows the weight it is shown."""
 
 import json
@@ -9,7 +9,7 @@ import torch
 
 from moisac import Scenario
 from moisac.vec import BatchedIRSISACEnv
-from solvers.drl.conditioned import ZetaConditionedVecEnv
+from moisac.wrappers import ZetaConditionedVecEnv
 from solvers.drl.train import evaluate_weights, load_agent, make_env, make_spec, rollout, train
 
 TINY_HP = {"learning_starts": 16, "batch_size": 8, "f_min": 10, "buffer_size": 200, "hidden": 16}
@@ -205,7 +205,7 @@ def test_conditioned_resume_equals_uninterrupted_and_the_run_reloads(tmp_path):
 COND_SC = {"horizon.slots": 5, "bs.antennas": 2, "irs.lx": 1, "irs.ly": 2, "users.positions": [[180, 130, 0]],
            "uav.start": [100, 150], "reward.zeta": [1 / 3, 1 / 3, 1 / 3]}
 # The paper's critic and actor output (the configuration these numbers were measured with): with the
-# issue-10 defaults (split critic, structured head, unsquashed eps) the gain still separates on all 3
+# learning-fix defaults (split critic, structured head, unsquashed eps) the gain still separates on all 3
 # seeds but seed 1's rate does not (1.465 vs 1.486 bit/s/Hz, measured), so that pairing is left open.
 COND_HP = {"learning_starts": 100, "batch_size": 32, "f_min": 100, "buffer_size": 2000, "hidden": 128,
            "actor_lr": 1e-3, "critic_lr": 1e-3, "critic": "mlp", "critic_input": "raw", "actor_out": "box",
@@ -222,7 +222,7 @@ def test_conditioned_policy_follows_its_weights(tmp_path):
     Measured when written (2 cores, seeds 0-23 of this configuration): 21 of 24 seeds pass (rate +0.12 to
     +0.54 bit/s/Hz, gain +1.6 to +19.5 dB); seeds 7 and 8 invert the rate and seed 17's actor ignores zeta
     (its tanh(eps) saturated), so a test that asked it of all 3 seeds failed on rounding changes alone (the
-    fused training ops of issue 10 turned seed 1 into one that ignores zeta): it asks 2 of 3. With hidden = 32 only
+    fused training ops of the learning fixes turned seed 1 into one that ignores zeta): it asks 2 of 3. With hidden = 32 only
     15 of 24 pass. For comparison, one plain GDMDDPG agent per weight (hidden = 32, 5000 slots each)
     separates on 12 of 12 seeds, by more: a conditioned policy needs more training than a fixed-weight one."""
     spec = make_spec("gdmddpg-cond", 1000, [0, 1, 2], scenario_overrides=COND_SC, hp_overrides=COND_HP,

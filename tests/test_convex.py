@@ -235,12 +235,12 @@ KEYS = {"position": (3,), "rate": (), "gain": (), "gain_db": (), "energy": (), "
 FAST = trajectories.EpisodeConfig(taus=(0.5,), max_iter=2, hover_grid=5, hover_top=2, greedy_yaws=6)
 
 
-@pytest.mark.parametrize("method", ["ao-hover", "ao-greedy"])
-def test_episodes_run_and_meet_the_power_budget(method):
+@pytest.mark.parametrize("flight", ["hover", "greedy"])
+def test_episodes_run_and_meet_the_power_budget(flight):
     sc = SC.with_overrides({"horizon.slots": 4})
     T = 4
     for ck in ("full", "los"):
-        ep = trajectories.run_episode(method, sc, seed=3, channel_knowledge=ck, config=FAST)
+        ep = trajectories.run_episode(flight, sc, seed=3, channel_knowledge=ck, config=FAST)
         for k, shape in KEYS.items():
             assert ep[k].shape == (T,) + shape, k
         assert ep["start"].shape == (3,) and np.allclose(ep["start"], [0.0, 300.0, 40.0])
@@ -256,7 +256,7 @@ def test_episodes_run_and_meet_the_power_budget(method):
 def test_hover_flies_straight_at_least_power_speed():
     from solvers.heuristic import min_power_speed
     sc = SC.with_overrides({"horizon.slots": 3})
-    ep = trajectories.run_episode("ao-hover", sc, seed=0, channel_knowledge="los", config=FAST)
+    ep = trajectories.run_episode("hover", sc, seed=0, channel_knowledge="los", config=FAST)
     steps = np.diff(np.vstack([ep["start"], ep["position"]])[:, :2], axis=0)
     assert np.allclose(np.linalg.norm(steps, axis=-1), min_power_speed(sc) * sc.horizon.slot_duration)
     assert abs(steps[0, 0] * steps[1, 1] - steps[0, 1] * steps[1, 0]) < 1e-9  # collinear
@@ -264,7 +264,7 @@ def test_hover_flies_straight_at_least_power_speed():
 
 def test_full_knowledge_reproduces_random_walk_and_random_placement():
     sc = SC.with_overrides({"horizon.slots": 3, "users.mobility": "random_walk", "users.placement": "random"})
-    ep = trajectories.run_episode("ao-greedy", sc, seed=7, channel_knowledge="full", config=FAST)
+    ep = trajectories.run_episode("greedy", sc, seed=7, channel_knowledge="full", config=FAST)
     assert np.allclose(ep["pred_rate"], ep["rate"], rtol=1e-9, atol=1e-12)
     b = bounds.episode_bounds(sc, 7, ep["position"])
     assert np.allclose(b["rate_bound"], ep["rate_bound"]) and np.allclose(b["gain_bound"], ep["gain_bound"])
@@ -272,6 +272,6 @@ def test_full_knowledge_reproduces_random_walk_and_random_placement():
 
 def test_unknown_method_or_knowledge_is_refused():
     with pytest.raises(ValueError):
-        trajectories.run_episode("ao-spiral", SC, 0)
+        trajectories.run_episode("spiral", SC, 0)
     with pytest.raises(ValueError):
-        trajectories.run_episode("ao-hover", SC, 0, channel_knowledge="partial")
+        trajectories.run_episode("hover", SC, 0, channel_knowledge="partial")

@@ -100,7 +100,7 @@ def test_presets_are_the_papers_methods():
     assert preset("gdmddpg")["hp"]["replay"] == "rper" and preset("gdm-ddpg")["hp"]["exploration_noise"] is False
     assert preset("comm-only")["scenario"] == {"reward.zeta": [1.0, 0.0, 0.0]}
     assert preset("sens-only")["scenario"] == {"reward.zeta": [0.0, 1.0, 0.0]}
-    # (choice, issue 10) every preset with a beam uses the channel beam head; the flight-only hybrids
+    # (choice, docs/drl.md) every preset with a beam uses the channel beam head; the flight-only hybrids
     # (no beam to score) keep HParams' MLP head
     heads = {m: make_spec(m, 1, [0]).hp.beam_head for m in PRESETS if m != "random"}
     assert heads == {"ddpg": "channel", "gdm-ddpg": "channel", "gdm-ddpg+np": "channel", "gdmddpg": "channel",
@@ -336,7 +336,7 @@ def test_batched_adam_equals_torch_adam_per_agent():
 
 
 def test_hybrid_agent_flies_and_solver_beamforms(tmp_path):
-    """The issue-4 hybrid: the agent's action is (speed, yaw) only; it trains, resumes and rolls out."""
+    """The flight-only hybrid: the agent's action is (speed, yaw) only; it trains, resumes and rolls out."""
     spec = make_spec("hybrid-sac", 2, [0], scenario_overrides=TINY_SC, hp_overrides=TINY_HP, eval_every=0,
                      eval_episodes=1)
     assert spec.action_mode == "flight"

@@ -1,4 +1,4 @@
-"""The environment core (issue 11): the step on the fused evaluator against a frozen copy of the step
+"""The environment core: the step on the fused evaluator against a frozen copy of the step
 composed from the public physics functions, the random-state API and the block draws, action and
 observation coding, the wrappers in moisac.
 
@@ -24,7 +24,7 @@ from moisac import Scenario, physics
 from moisac.env import IRSISACEnv
 from moisac.mdp import BatchMDP, decode_action, decode_observation, encode_action, energy_bounds, move_uav
 from moisac.vec import BatchedIRSISACEnv
-from moisac.wrappers import FlightOnlyVecEnv, ZetaConditionedVecEnv
+from moisac.wrappers import FlightOnlyWrapper, ZetaConditionedVecEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 RTOL = 1e-10
@@ -322,9 +322,6 @@ def test_encode_then_decode_is_the_identity_at_full_power():
     np.testing.assert_allclose(np.exp(1j * th2), np.exp(1j * theta), atol=1e-12)
     np.testing.assert_allclose(v2, v, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(yaw2, yaw, rtol=1e-12, atol=1e-12)
-    # Old import site.
-    from solvers.heuristic import encode_action as old
-    assert old is encode_action
 
 
 def test_decode_observation_inverts_the_observation():
@@ -445,7 +442,7 @@ class _AlongAlphaB:
 def test_flight_only_wrapper_takes_any_beamformer():
     sc = Scenario().with_overrides({"horizon.slots": 3})
     bf = _AlongAlphaB(sc.bs.p_max, sc.N)
-    env = FlightOnlyVecEnv(BatchedIRSISACEnv(sc, 2), bf, knowledge="full")
+    env = FlightOnlyWrapper(BatchedIRSISACEnv(sc, 2), bf, knowledge="full")
     env.reset(seed=1)
     assert bf.resets == 1 and env.rng_states() == env.env.rng_states()
     for t in range(3):

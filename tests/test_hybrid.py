@@ -122,7 +122,7 @@ def test_hybrid_beats_random_beamforming_on_the_same_flight():
         f_h.append(w.rate * ih["rate"] + w.gain_db * ih["gain_db"])
         f_r.append(w.rate * ip["rate"] + w.gain_db * ip["gain_db"])
     f_h, f_r = np.mean(f_h), np.mean(f_r)
-    # Random W/theta: R about 1 bit/s/Hz and G some 10-20 dB below the sensing optimum (MODEL.md).
+    # Random W/theta: R about 1 bit/s/Hz and G some 10-20 dB below the sensing optimum (docs/model.md).
     assert f_h > f_r + 2.0, (f_h, f_r)
 
 

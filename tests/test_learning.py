@@ -1,4 +1,4 @@
-"""The DRL agents learn (issue 10): on a reduced task that trains in about a minute per method, the
+"""The DRL agents learn: on a reduced task that trains in about a minute per method, the
 greedy policy of ddpg, sac and gdmddpg, with the project's default hyperparameters at small network
 sizes, reaches at least twice the random policy's sum rate on each of 3 seeds, on the runner's
 evaluation episodes. Behaviour, not wall-clock: nothing here times anything.

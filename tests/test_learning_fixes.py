@@ -1,4 +1,4 @@
-"""What the learners' fixes of issue 10 compute: the critic's decoded view of the action, the split
+"""What the learners' fixes (docs/drl.md) compute: the critic's decoded view of the action, the split
 critic's targets, the structured action head, and the reward terms the environment reports."""
 
 import dataclasses
@@ -187,7 +187,7 @@ def test_reward_terms_add_up_to_the_reward(zeta):
 
 
 def test_conditioned_env_reports_its_own_reward_terms():
-    from solvers.drl.conditioned import ZetaConditionedVecEnv
+    from moisac.wrappers import ZetaConditionedVecEnv
 
     sc = Scenario().with_overrides({"horizon.slots": 4})
     env = ZetaConditionedVecEnv(BatchedIRSISACEnv([sc] * 2), mode="draw")
@@ -279,7 +279,7 @@ def test_channel_beam_head_is_the_models_rate_and_gain_on_its_channels():
     t = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.complex128)[None, None]  # noqa: E731
     chans = [t(slot.h_bu.conj() * k), t(slot.h_ru.conj()), t(slot.H_br * k), t(slot.b.conj())]
     head = ChannelBeamHead(1, 5, (M, N, L), [torch.Generator().manual_seed(0)], hidden=8, dtype=torch.float64)
-    head.channels = lambda s: (chans, torch.ones(1, 1), torch.full((1, 1), 0.1), torch.zeros(1, 1))
+    head._channels = lambda o: (chans, torch.ones(1, 1), torch.full((1, 1), 0.1), torch.zeros(1, 1))  # from its output
     rng = np.random.default_rng(4)
     for _ in range(5):
         a = rng.uniform(-1, 1, 2 * M * N + L + 2)

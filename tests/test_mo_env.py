@@ -1,4 +1,4 @@
-"""The MO environment carries the boundary penalty (issue 12): the linear scalarisation of its vector reward
+"""The MO environment carries the boundary penalty: the linear scalarisation of its vector reward
 [R^U, G', E', -violation] with [zeta1 eta1, zeta2 eta2, zeta3 eta3, PV] is the scalar reward of Eq. 24.
 
 MO-Gymnasium's `LinearReward` is used (mo-gymnasium is in the test extra); without it

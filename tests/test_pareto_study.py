@@ -1,4 +1,4 @@
-"""The Pareto study end to end (issue 6): the das-dennis sweep in a study file, the NSGA reference and
+"""The Pareto study end to end: the das-dennis sweep in a study file, the NSGA reference and
 the weight-conditioned agent in the runner, `fronts` / `pareto_table` / `costs`, the fronts figure."""
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """Physics tests with teeth: every formula of `moisac.physics` against an independent hand computation.
 
 The expected values are computed here, in the most literal way (explicit Python loops, `math`/`cmath`,
-`np.kron`, explicit `diag(Phi)` matrices, the equations of `/work/shared/MODEL.md` and the paper as
+`np.kron`, explicit `diag(Phi)` matrices, the equations of `docs/model.md` and the paper as
 written). No expected value is computed by another function of `moisac.physics`.
 
-Equation numbers refer to the seed paper; section names to MODEL.md ("Geometry", "Array responses",
+Equation numbers refer to the seed paper; section names to docs/model.md ("Geometry", "Array responses",
 "Channels", "Objectives", "Typical magnitudes").
 """
 
@@ -51,7 +51,7 @@ def lit_unit(p_from, p_to) -> tuple[float, tuple[float, float, float]]:
 
 
 def lit_channels(sc: Scenario, q_r, nlos=None) -> dict:
-    """MODEL.md "Channels", element by element, for one UAV position q_r (3,).
+    """docs/model.md "Channels", element by element, for one UAV position q_r (3,).
 
     nlos (N, M) is g_N; None gives the LoS mean of the direct links.
     """
@@ -162,7 +162,7 @@ def sc() -> Scenario:
 @pytest.mark.parametrize("M", [1, 2, 4, 7])
 @pytest.mark.parametrize("u", [0.0, 0.37, -0.81, 1.0, -1.0])
 def test_ula_response_elementwise(M, u):
-    """MODEL.md "Array responses": a_M(u)[m] = exp(-j pi m u), m = 0..M-1."""
+    """docs/model.md "Array responses": a_M(u)[m] = exp(-j pi m u), m = 0..M-1."""
     a = ph.ula_response(M, u)
     assert a.shape == (M,)
     assert a.dtype == np.complex128
@@ -204,7 +204,7 @@ def test_ula_response_single_element():
 
 @pytest.mark.parametrize("Lx,Ly", [(2, 3), (3, 2), (4, 4), (1, 5), (5, 1)])
 def test_upa_response_kron_and_order(Lx, Ly):
-    """MODEL.md: b(k) = a_Lx(k_x) kron a_Ly(k_y), element l = lx*Ly + ly (y fastest)."""
+    """docs/model.md: b(k) = a_Lx(k_x) kron a_Ly(k_y), element l = lx*Ly + ly (y fastest)."""
     kx, ky = 0.31, -0.57
     b = ph.upa_response(Lx, Ly, kx, ky)
     assert b.shape == (Lx * Ly,)
@@ -275,7 +275,7 @@ def test_channels_hand_numbers_345_triangle(sc):
 
 
 def test_channels_vs_model_literal(sc):
-    """MODEL.md "Channels" / Eqs. 1, 2, 4, 14 at a hand-chosen UAV position, with a known g_N."""
+    """docs/model.md "Channels" / Eqs. 1, 2, 4, 14 at a hand-chosen UAV position, with a known g_N."""
     q_r = np.array([61.5, 243.0, 40.0])
     rng = np.random.default_rng(7)
     g_N = (rng.standard_normal((3, 4)) + 1j * rng.standard_normal((3, 4))) / math.sqrt(2)
@@ -519,7 +519,7 @@ def test_beampattern_gain_literal():
             ref = lit_gain(b[i, j], theta[i, j], H_br[i, j], W[i, j])
             assert abs(ref.imag) < 1e-12 * abs(ref.real)
             assert math.isclose(G[i, j], ref.real, rel_tol=1e-12)
-            # the equivalent sum_n |b^H Phi H_br w_n|^2 form of MODEL.md
+            # the equivalent sum_n |b^H Phi H_br w_n|^2 form of docs/model.md
             Phi = np.diag(np.exp(1j * theta[i, j]))
             alt = sum(abs(complex(b[i, j].conj() @ Phi @ H_br[i, j] @ W[i, j][:, n])) ** 2 for n in range(N))
             assert math.isclose(G[i, j], alt, rel_tol=1e-12)
@@ -537,7 +537,7 @@ def test_beampattern_gain_single_element():
 
 
 def test_propulsion_power_check_values():
-    """MODEL.md check values of Eq. 16: P(0) = 168.48 W, P(30) = 356.28 W, min P = 125.997 W at 10.21 m/s."""
+    """docs/model.md check values of Eq. 16: P(0) = 168.48 W, P(30) = 356.28 W, min P = 125.997 W at 10.21 m/s."""
     assert math.isclose(float(ph.propulsion_power(0.0)), 168.48, abs_tol=1e-9)
     assert abs(float(ph.propulsion_power(30.0)) - 356.28) < 5e-3
     res = minimize_scalar(lambda v: float(ph.propulsion_power(v)), bounds=(0.0, 30.0), method="bounded",
@@ -574,7 +574,7 @@ def test_propulsion_power_batch_2x3():
 
 
 def test_sensing_optimal_phases(sc):
-    """MODEL.md "Known optimum": theta_l = arg(b_l) - arg(alpha_br_l) in [0, 2 pi) gives
+    """docs/model.md "Known optimum": theta_l = arg(b_l) - arg(alpha_br_l) in [0, 2 pi) gives
     G = (L0/d_br^iota_br) L^2 sum_n |alpha_b^H w_n|^2, and no random phase vector does better."""
     q_r = np.array([75.0, 260.0, 40.0])
     ch = ph.channels(sc, q_r, None)
@@ -606,7 +606,7 @@ def test_sensing_optimal_phases(sc):
 
 
 def test_sensing_gain_bound_attained(sc):
-    """MODEL.md: G <= (L0/d_br^iota_br) L^2 M P_max, attained by W = sqrt(P_max) alpha_b/||alpha_b||
+    """docs/model.md: G <= (L0/d_br^iota_br) L^2 M P_max, attained by W = sqrt(P_max) alpha_b/||alpha_b||
     in one column (others zero) with the sensing-optimal phases."""
     q_r = np.array([210.0, 95.0, 40.0])
     ch = ph.channels(sc, q_r, None)
@@ -685,7 +685,7 @@ def test_batch_equals_loop(sc):
 
 
 # ----------------------------------------------------------------------------------------------
-# 10. Typical magnitudes (MODEL.md "Typical magnitudes", P_max = 30 dBm)
+# 10. Typical magnitudes (docs/model.md "Typical magnitudes", P_max = 30 dBm)
 # ----------------------------------------------------------------------------------------------
 
 
@@ -700,7 +700,7 @@ def _random_slots(sc, rng, K, q_r=None):
 
 def test_typical_sum_rate(sc):
     """Mean R^U with random W (||W||_F^2 = P_max = 1 W), random theta and fresh g_N over 5000 slots at
-    uniform positions of the area: MODEL.md says about 0.8-1.0 bit/s/Hz (window 0.6-1.2)."""
+    uniform positions of the area: docs/model.md says about 0.8-1.0 bit/s/Hz (window 0.6-1.2)."""
     assert math.isclose(sc.bs.p_max, 1.0) and math.isclose(sc.channel.noise_power, 1e-12)
     ch, W, theta = _random_slots(sc, np.random.default_rng(60), 5000)
     R = ph.sum_rate(ph.composite_channel(ch.h_bu, ch.h_ru, theta, ch.H_br), W, sc.channel.noise_power)
@@ -709,7 +709,7 @@ def test_typical_sum_rate(sc):
 
 
 def test_typical_beampattern_gains(sc):
-    """MODEL.md magnitudes of G: random W and theta about -50 dB above the BS and -71 dB at the far
+    """docs/model.md magnitudes of G: random W and theta about -50 dB above the BS and -71 dB at the far
     corner (300, 300); sensing-optimal (closed-form phases and W along alpha_b, i.e. the bound)
     about -32 dB and -53 dB. Checked within 1.5 dB."""
     rng = np.random.default_rng(61)
@@ -731,7 +731,7 @@ def test_typical_beampattern_gains(sc):
 
 
 def test_single_user_aligned_irs_mrt():
-    """MODEL.md: a single user with an aligned IRS and MRT reaches a few bit/s/Hz. IRS above the user,
+    """docs/model.md: a single user with an aligned IRS and MRT reaches a few bit/s/Hz. IRS above the user,
     theta_l = arg(alpha_ru_l) - arg(alpha_br_l), w = sqrt(P_max) h~^H / ||h~||: R = log2(1 + P ||h~||^2 / sigma^2)."""
     sc = Scenario().with_overrides({"users.positions": [[180.0, 190.0, 0.0]]})
     q = np.array([180.0, 190.0, 40.0])
@@ -748,6 +748,6 @@ def test_single_user_aligned_irs_mrt():
 
 
 def test_sensing_optimal_phases_half_open_edge():
-    """Eq. 6 / MODEL.md: theta in [0, 2 pi), also when arg(b_l) - arg(alpha_br_l) is a tiny negative number."""
+    """Eq. 6 / docs/model.md: theta in [0, 2 pi), also when arg(b_l) - arg(alpha_br_l) is a tiny negative number."""
     th = ph.sensing_optimal_phases(np.array([cmath.exp(-1e-17j)]), np.array([1.0 + 0j]))
     assert 0 <= th[0] < 2 * PI

@@ -36,7 +36,7 @@ def _fly(params, start, sc=SC, slots=40, sides=8):
 
 
 def _power(v: float) -> float:
-    """Rotary-wing propulsion power written out from MODEL.md's formula and Table I's constants
+    """Rotary-wing propulsion power written out from docs/model.md's formula and Table I's constants
     (independent of moisac.physics): blade profile + induced + parasite."""
     Pa, Pb, Vtip, va, d0, rho, s, A = 79.85, 88.63, 120.0, 4.03, 0.6, 1.225, 0.05, 0.503
     blade = Pa * (1 + 3 * v * v / Vtip ** 2)

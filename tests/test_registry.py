@@ -1,8 +1,8 @@
 """The method registry (solvers.api.REGISTRY) and the one door between moisac and the solvers.
 
 * moisac imports nothing of solvers but `solvers.api` (read from the source with `ast`);
-* the CLI help, the plot styles, the schema, the presets and the convex flight rules all read the
-  registry, so a method registered once is known everywhere;
+* the CLI help, the plot styles and the schema read the registry, so a method registered once is known
+  everywhere; the DRL presets and the convex flight rules are the solvers' data, which the records carry;
 * a toy method added in one place (one registry entry, its solver function and its options type, all
   in this file) runs a tiny study end to end: table, figure and the `moisac train` verb.
 """
@@ -123,25 +123,37 @@ def test_the_method_lists_elsewhere_are_views_of_the_registry():
 
     drl = [n for n, m in api.REGISTRY.items() if m.options is api.HP]
     assert list(PRESETS) == drl and preset("comm-only")["scenario"] == {"reward.zeta": [1.0, 0.0, 0.0]}
-    assert trajectories.METHODS == api.methods(family="convex") == ("ao-hover", "ao-hover-los", "ao-greedy")
-    assert {api.method(m).extra["flight"] for m in trajectories.METHODS} <= set(trajectories.FLIGHTS)
+    assert all(api.method(n).preset() == preset(n) for n in drl)  # the records carry the DRL package's presets
+    assert api.methods(family="convex") == ("ao-hover", "ao-hover-los", "ao-greedy")
+    assert {api.method(m).extra["flight"] for m in api.methods(family="convex")} <= set(trajectories.FLIGHTS)
     assert api.METHODS == tuple(api.REGISTRY) and api.REFERENCE == ("nsga2", "nsga3")
     assert schema.METRICS is api.METRICS is conventions.METRICS
     assert api.OBJECTIVES == pareto.OBJECTIVES
     assert api.eval_seed is conventions.eval_seed
 
 
+def _cli_out(capsys, argv: list[str]) -> str:
+    """What `moisac <argv>` prints, whether it returns 0 or exits with 0."""
+    capsys.readouterr()
+    try:
+        assert main(argv) == 0
+    except SystemExit as e:
+        assert e.code in (0, None)
+    return capsys.readouterr().out
+
+
+def _method_listing(capsys) -> str:
+    """``moisac train --help``, with ``--list-methods`` when the help points there for one line each."""
+    out = _cli_out(capsys, ["train", "--help"])
+    return out + _cli_out(capsys, ["train", "--list-methods"]) if "--list-methods" in out else out
+
+
 def test_train_help_lists_every_method_and_the_hyperparameters(capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["train", "--help"])
-    assert e.value.code == 0
-    out = capsys.readouterr().out
+    out = _method_listing(capsys)
     for name, m in api.REGISTRY.items():
         assert re.search(rf"^\s+{re.escape(name)}\s+{re.escape(m.help[:30])}", out, re.M), name
-    assert "actor_lr" in out and "zeta_alpha" in out  # the hyperparameter table (api.hp_help)
-    with pytest.raises(SystemExit) as e:
-        main(["train", "--list-hp"])
-    assert e.value.code == 0 and "critic_lr" in capsys.readouterr().out
+    hp = out + _cli_out(capsys, ["train", "--list-hp"])
+    assert "actor_lr" in hp and "zeta_alpha" in hp and "critic_lr" in hp  # the hyperparameter table (api.hp_help)
 
 
 def test_every_method_validates_expands_and_hashes_its_own_code(tmp_path):
@@ -171,9 +183,10 @@ def test_every_method_validates_expands_and_hashes_its_own_code(tmp_path):
             assert ("episodes" in cfg) == m.trains and ("knowledge" in cfg) == m.knowledge
             assert (m.options.name in cfg) if m.options else not {"hp", "reference"} & set(cfg)
     # what a method's key hashes is what its code imports: the DRL loop's conditioned env and the hybrids'
-    # per-slot solver, not the NSGA search; the per-slot baselines hash no DRL code (solvers.api is not followed)
+    # per-slot solver, not the NSGA search; the per-slot baselines hash no DRL code; no key hashes the method
+    # table or the api facade (tests/test_imports.py)
     drl_files = code_files(api.method("gdmddpg-cond").code)
-    assert "solvers/drl/conditioned.py" in drl_files and "solvers/convex/hybrid.py" in drl_files
+    assert "moisac/wrappers.py" in drl_files and "solvers/convex/hybrid.py" in drl_files
     assert "solvers/pareto/reference.py" not in drl_files
     assert not any(p.startswith("solvers/drl/") for p in code_files(api.method("ao-greedy").code))
     per_seed = [p for p in group(runs) if api.method(p.method).batching == "seed"]
@@ -303,10 +316,31 @@ def test_a_toy_method_registered_once_runs_a_study_end_to_end(toy, tmp_path, cap
 
 
 def test_the_toy_in_the_train_verb_and_its_help(toy, tmp_path, capsys):
-    with pytest.raises(SystemExit):
-        main(["train", "--help"])
-    assert re.search(r"^\s+toy\s+flies east", capsys.readouterr().out, re.M)
+    assert re.search(r"^\s+toy\s+flies east", _method_listing(capsys), re.M)
     out = tmp_path / "run"
     assert main(["train", "--algo", "toy", "--out", str(out), "--eval-episodes", "1", "--set", "horizon.slots=2",
                  "--quiet"]) == 0
     assert (out / "eval.csv").read_text().count("\n") == 2 and "toy" in capsys.readouterr().out
+
+
+def test_a_drl_method_registered_only_in_the_registry_trains(monkeypatch, tmp_path):
+    """The DRL adapter passes the record's preset to the training loop: the solvers read no registry, so
+    a preset known only to the registry (a test's) trains, and `make_spec` by its name alone does not
+    know it."""
+    import dataclasses
+
+    from moisac import Scenario
+    from solvers.drl.train import make_spec
+
+    base = api.method("sac")
+    toy = dataclasses.replace(base, name="toy-sac", color="#010203", settings={**base.settings, "beam_head": "mlp"},
+                              scenario={"reward.zeta": [0.5, 0.5, 0.0]})
+    monkeypatch.setitem(api.REGISTRY, "toy-sac", toy)
+    sc = Scenario().with_overrides({"horizon.slots": 3, "reward.zeta": [0.5, 0.5, 0.0]})
+    res = api.run(api.Job("toy-sac", (sc,), (0,), episodes=1, eval_episodes=1,
+                          hp={"learning_starts": 2, "batch_size": 2, "hidden": 8}), tmp_path, progress=False)
+    spec = json.loads((tmp_path / "spec.json").read_text())
+    assert spec["method"] == "toy-sac" and spec["hp"]["algo"] == "sac" and spec["hp"]["beam_head"] == "mlp"
+    assert len(res.eval) == 1 and len(res.episodes) == 1
+    with pytest.raises(KeyError, match="unknown method 'toy-sac'"):
+        make_spec("toy-sac", 1, [0])

@@ -1,4 +1,4 @@
-"""Fault injection for the study runner (issue 12): `moisac study run` killed (SIGKILL) at each named point
+"""Fault injection for the study runner (docs/reliability.md): `moisac study run` killed (SIGKILL) at each named point
 of a run's write (`moisac.cli` -> `Cache.write_run`: before and after result.json, before and after the
 done marker), then rerun; the final `moisac study table --csv` must equal an uninterrupted run's and
 nothing finished is computed again. Also: two runners on one cache execute every job once (job locks), a

@@ -1,4 +1,4 @@
-"""Fault injection for training (issue 12): the process is killed (SIGKILL) at each named point of a save
+"""Fault injection for training (docs/reliability.md): the process is killed (SIGKILL) at each named point of a save
 (`moisac.atomic.fault_point`), then rerun; its files must be those of an uninterrupted run, byte for byte.
 Also: orphaned temporary files, the umask, and storage errors with the path and the cause.
 
@@ -104,7 +104,7 @@ def test_killed_at_a_point_then_rerun_equals_uninterrupted(algo, kill_at, refere
 
 
 def test_short_csvs_of_a_finished_run_are_rewritten(reference, forkserver, tmp_path):
-    """The state the old save order left (issue 12): the final checkpoint, the CSVs of an earlier one."""
+    """The state the old save order left: the final checkpoint, the CSVs of an earlier one."""
     out = tmp_path / "run"
     assert run(forkserver, "random", out) == 0
     for f in ("episodes.csv", "eval.csv"):

@@ -373,20 +373,20 @@ def test_ci95_is_student_t():
 
 
 def test_results_dataframe_and_csv(tmp_path, capsys):
-    import moisac.results
+    import moisac.runner.results
 
     f = write(tmp_path, BASE)
     cache = tmp_path / "c"
     assert main(["study", "run", str(f), "--cache", str(cache), "--quiet"]) == 0
-    df = moisac.results.load(f, profile="quick", cache=cache)
+    df = moisac.runner.results.load(f, profile="quick", cache=cache)
     assert len(df) == 8 and df["done"].all()
     assert {"method", "scenario.bs.power_dbm", "seed", "rate", "gain_db", "energy", "return", "penalties"} <= set(df)
     assert np.isfinite(df[["rate", "gain_db", "energy", "return"]].to_numpy()).all()
     so = df[df["method"] == "sensing-optimal"]
     assert (so.groupby("scenario.bs.power_dbm")["gain_db"].mean().diff().dropna() > 4.9).all()  # +5 dB power
-    c = moisac.results.curves(f, cache=cache)
+    c = moisac.runner.results.curves(f, cache=cache)
     assert len(c) == 4 * 2 and set(c["episode"]) == {0, 1}  # DRL runs x episodes
-    s = moisac.results.summarize(df)
+    s = moisac.runner.results.summarize(df)
     assert len(s) == 4 and (s["n"] == 2).all() and "rate_ci" in s
     capsys.readouterr()
     assert main(["study", "table", str(f), "--cache", str(cache), "--csv", str(tmp_path / "t.csv")]) == 0
@@ -539,7 +539,7 @@ def test_table_eval_curve_is_the_learning_curve(tmp_path, capsys):
     not evaluate during training is a usage error (exit 2) naming the field."""
     import pandas as pd
 
-    import moisac.results
+    import moisac.runner.results
 
     f = write(tmp_path, BASE.replace("episodes = 2\n", "episodes = 4\neval_every = 2\n"))
     cache = tmp_path / "c"
@@ -550,7 +550,7 @@ def test_table_eval_curve_is_the_learning_curve(tmp_path, capsys):
     assert set(t["method"]) == {"ddpg"}  # only the methods that train have a learning curve
     assert sorted(set(t["episode"])) == [2, 4] and (t["slots"] == 3 * t["episode"]).all() and (t["n"] == 2).all()
     assert len(t) == 2 * 2  # two power levels x two evaluations
-    runs = moisac.results.eval_table(f, cache=cache, runs=True)
+    runs = moisac.runner.results.eval_table(f, cache=cache, runs=True)
     row = t[(t["episode"] == 4) & (t["scenario.bs.power_dbm"] == 30)].iloc[0]
     by_hand = [r["rate"] for d in sorted((cache / "runs").iterdir())
                for res in [json.loads((d / "result.json").read_text())] if res["method"] == "ddpg"

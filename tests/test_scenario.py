@@ -1,4 +1,4 @@
-"""Scenario: defaults are MODEL.md's, dicts round-trip, overrides work, every bad value is a ConfigError."""
+"""Scenario: defaults are docs/model.md's, dicts round-trip, overrides work, every bad value is a ConfigError."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Validation at the boundary (issue 12): a training job (`make_spec` / `TrainSpec`) and the scenario refuse
+"""Validation at the boundary: a training job (`make_spec` / `TrainSpec`) and the scenario refuse
 values without physical or practical sense with one `ConfigError` naming the field, before anything runs."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The training code split into loop, agent, evaluation and checkpoint (issue 11): the agent protocol
+"""The training code split into loop, agent, evaluation and checkpoint: the agent protocol
 and the random agent, the random method's pinned numbers, the checkpoint format, the one home of
 the evaluation seed, and the hyperparameters' docs."""
 

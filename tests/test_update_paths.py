@@ -109,6 +109,55 @@ def test_compiled_and_eager_updates_give_the_same_losses(method, hp, backend, mo
     torch.testing.assert_close(view(b.obs, b.act), critic(b.obs, b.act).detach())
 
 
+@pytest.mark.parametrize("method", ["ddpg", "sac", "gdmddpg"])
+def test_joint_step_on_both_paths_gives_the_same_losses(method, monkeypatch):
+    """hp.joint_step: eager and compiled agree over three gradient steps (as the separate steps do)."""
+    monkeypatch.setattr(Compiled, "backend", "aot_eager")
+    agents, batches = _agents_and_batches(method, 3, {"joint_step": True})
+    res = {u: [ag.update(b) for b in batches] for u, ag in agents.items()}
+    for r_e, r_c in zip(res["eager"], res["compiled"]):
+        for k in ("critic_loss", "actor_loss", "td"):
+            torch.testing.assert_close(r_c[k], r_e[k], rtol=2e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("method", ["ddpg", "sac", "gdmddpg"])
+def test_joint_step_is_the_separate_steps_from_one_set_of_parameters(method):
+    """The joint step takes both losses before either network moves. With the critic's learning rate ~0
+    the critic never moves, so reading it before or after its step is the same: the joint and the
+    separate steps must then give the same actor, loss for loss and weight for weight (this checks
+    that the shared state features reach the actor's loss with no gradient lost or leaked). With the
+    critic learning, the critic's own step is the same either way, and the actor's differs."""
+    def pair(hp):
+        a, b = (_agents_and_batches(method, 2, {**hp, "joint_step": j}) for j in (False, True))
+        return a[0]["eager"], b[0]["eager"], a[1]
+    critic = (lambda ag: ag.q1) if method == "sac" else (lambda ag: ag.critic)
+    sep, joint, batches = pair({"critic_lr": 1e-30})  # > 0 as validated; no float32 weight moves by it
+    for b in batches:
+        r_s, r_j = sep.update(b), joint.update(b)
+        torch.testing.assert_close(r_j["actor_loss"], r_s["actor_loss"], rtol=1e-5, atol=1e-5)
+    for ps, pj in zip(sep.actor.parameters(), joint.actor.parameters()):
+        torch.testing.assert_close(pj, ps, rtol=1e-5, atol=1e-6)
+    sep, joint, batches = pair({})
+    r_s, r_j = sep.update(batches[0]), joint.update(batches[0])
+    torch.testing.assert_close(r_j["critic_loss"], r_s["critic_loss"])
+    for ps, pj in zip(critic(sep).parameters(), critic(joint).parameters()):
+        torch.testing.assert_close(pj, ps, rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(r_j["actor_loss"], r_s["actor_loss"])  # the critic it reads has not stepped yet
+
+
+def test_joint_step_costs_fewer_flops():
+    """The joint step computes the channel head's state features at s once for both losses."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    flops = {}
+    for joint in (False, True):
+        agents, batches = _agents_and_batches("ddpg", 1, {"joint_step": joint})
+        with FlopCounterMode(display=False) as fc:
+            agents["eager"].update(batches[0])
+        flops[joint] = fc.get_total_flops()
+    assert flops[True] < 0.95 * flops[False]
+
+
 def test_the_update_path_enters_no_key():
     from moisac.runner import expand
 
@@ -179,7 +228,7 @@ def test_bench_train_prints_the_issue_line_per_method_and_K(monkeypatch, capsys)
     monkeypatch.setattr(bench, "T", 10)
     monkeypatch.setattr(bench, "CONVERGE_SIZES", {"hidden": 16, "batch_size": 8, "buffer_size": 256})
     monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
-    lines = bench.run(methods=("ddpg",), Ks=(2,), episodes=1)
+    lines = bench.run(methods=("ddpg",), Ks=(2,), episodes=1, repeat=1)
     assert lines == [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("ddpg ")]
     num = r"([0-9.]+(?:e-?[0-9]+)?)"
     pat = re.compile(rf"^ddpg K=(\d+) slots_per_s=(\d+) baseline_slots_per_s=(\d+) gflops={num} "

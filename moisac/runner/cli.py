@@ -5,14 +5,16 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 from moisac.scenario import ConfigError
 
-__all__ = ["add_parsers"]
+__all__ = ["add_parsers", "gradient_steps_note", "NoGradientStep"]
 
 STUDY_HELP = """Run, inspect and plot a study file (studies/<name>.toml; FILE may also be a study name).
 
+  moisac study list                          every study in studies/: its name, title and figure
   moisac study run FILE --profile quick      compute every run not done yet (resumable: kill it, run it again)
   moisac study run FILE --dry-run            check the file and list the runs and batched jobs, start nothing
   moisac study status FILE                   how many runs are done, per method
@@ -22,7 +24,9 @@ STUDY_HELP = """Run, inspect and plot a study file (studies/<name>.toml; FILE ma
 Results are cached under results/<name>/runs/<hash>/ (--cache DIR to move them), keyed by a hash of each
 run's resolved configuration and the solver code's version, so a run is never computed twice."""
 
-REPRO_HELP = """Every study in studies/: check them all, run each (resumable), plot each into paper_figs/."""
+REPRO_HELP = """Every study in studies/: check them all, run each (resumable), plot each into paper_figs/.
+The cache of study <name> is DIR/<name> (--cache DIR, default results), the folder `moisac study run
+<name>` uses by default."""
 
 
 _FILE = "a study file (.toml), or the name of one in studies/ (fig6_power)"
@@ -38,6 +42,75 @@ def _common(p: argparse.ArgumentParser, cache: bool = True) -> None:
                        help="cache folder of this study (default results/<study name>)")
 
 
+class _Deprecated(argparse.Action):
+    """A flag's old name, hidden from the help: it still works, with a one-line warning naming the new one."""
+
+    def __init__(self, option_strings, dest, new: str = "", **kw):
+        self.new = new
+        super().__init__(option_strings, dest, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"moisac: warning: {option_string} is deprecated, use {self.new}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+@dataclass(frozen=True)
+class NoGradientStep:
+    """A training budget that ends before the first gradient step (`gradient_steps_note`)."""
+
+    method: str
+    episodes: int
+    slots: int  # per episode
+    learning_starts: int
+    batch_size: int
+
+    @property
+    def total(self) -> int:
+        return self.episodes * self.slots
+
+    @property
+    def first(self) -> int:
+        """The 0-based slot of the first gradient step: learning has started and the replay holds a batch."""
+        return max(self.learning_starts, self.batch_size - 1)
+
+    @property
+    def min_episodes(self) -> int:
+        return self.first // self.slots + 1
+
+    @property
+    def binding(self) -> str:
+        """The hyperparameter settings that would let this budget take gradient steps."""
+        fix = [f"learning_starts=N with N < {self.total}"] if self.learning_starts >= self.total else []
+        fix += [f"batch_size=N with N <= {self.total}"] if self.batch_size > self.total else []
+        return " and --hp ".join(fix)
+
+    def __str__(self) -> str:
+        bound = (f"not more than hp.learning_starts = {self.learning_starts}" if self.learning_starts >= self.batch_size - 1
+                 else f"fewer than hp.batch_size = {self.batch_size}")
+        return (f"{self.method}: {self.episodes} episodes x {self.slots} slots = {self.total} slots, {bound}: "
+                "no gradient step will be taken (the agents stay untrained)")
+
+
+def gradient_steps_note(job) -> NoGradientStep | None:
+    """A note if the DRL job (a `solvers.api.Job`) ends before its first gradient step, else None.
+
+    The training loop acts at random for hp.learning_starts slots and steps once the replay holds a
+    batch (solvers.drl.train), so it trains nothing unless episodes x slots > max(learning_starts,
+    batch_size - 1). `moisac train` warns (and runs as asked: a test or a smoke profile may want
+    exactly that), `study run` warns once per study, `study run --dry-run` marks the jobs."""
+    from solvers import api
+
+    m = api.method(job.method)
+    if not (m.learns and m.trains and m.options is not None):
+        return None
+    hp = m.options.resolve({**m.settings, **dict(job.hp or {})})
+    if "learning_starts" not in hp or "batch_size" not in hp:
+        return None
+    slots = job.scenarios[0].horizon.slots
+    note = NoGradientStep(job.method, int(job.episodes), int(slots), int(hp["learning_starts"]), int(hp["batch_size"]))
+    return note if note.total <= note.first else None
+
+
 def _exec(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1, help="parallel jobs (processes or Ray tasks; default 1)")
     p.add_argument("--backend", default="local", choices=["local", "ray"],
@@ -51,6 +124,12 @@ def add_parsers(sub) -> None:
     s = sub.add_parser("study", help="run, inspect or plot one study file (one paper figure)",
                        description=STUDY_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     ss = s.add_subparsers(dest="study_verb", required=True, metavar="ACTION")
+    ls = ss.add_parser("list", help="every study in studies/: its name, title and figure",
+                       description="Every study file in the studies folder: its name (what FILE may be), title, "
+                                   "plot kind and figure file.")
+    ls.add_argument("--studies", default=None, metavar="DIR", help="folder of study files (default studies/)")
+    ls.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
+    ls.set_defaults(func=_cmd_list)
     r = ss.add_parser("run", help="compute the runs of a study that are not done yet",
                       description="Validate FILE, expand it into runs, group them into batched jobs and compute "
                                   "those not in the cache. Safe to kill and rerun: nothing done is recomputed.")
@@ -83,8 +162,8 @@ def add_parsers(sub) -> None:
     pl.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
     pl.add_argument("--stale", action="store_true", help=_STALE)
     pl.set_defaults(func=_cmd_plot)
-    tb = ss.add_parser("table", help="mean and 95%% CI over seeds, optionally as CSV",
-                       description="Print the mean and Student-t 95%% CI over seeds per method and sweep point.")
+    tb = ss.add_parser("table", help="mean and 95%% CI over seeds, optionally as CSV",  # help: %-formatted
+                       description="Print the mean and Student-t 95% CI over seeds per method and sweep point.")
     tb.add_argument("file", metavar="FILE", help=_FILE)
     _common(tb)
     tb.add_argument("--csv", default=None, metavar="PATH", help="also write the table as CSV")
@@ -102,7 +181,10 @@ def add_parsers(sub) -> None:
     _exec(rp)
     rp.add_argument("--studies", default=None, metavar="DIR", help="folder of study files (default studies/)")
     rp.add_argument("--only", action="append", metavar="NAME", help="only these studies (repeatable)")
-    rp.add_argument("--results", default="results", metavar="DIR", help="cache root: DIR/<study> (default results)")
+    rp.add_argument("--cache", default="results", metavar="DIR",
+                    help="cache root: study <name> in DIR/<name> (default results)")
+    rp.add_argument("--results", dest="cache", action=_Deprecated, new="--cache", metavar="DIR",
+                    help=argparse.SUPPRESS)  # the old name of --cache
     rp.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
     rp.add_argument("--dry-run", action="store_true", help="validate every study and count the runs; start nothing")
     rp.set_defaults(func=_cmd_reproduce)
@@ -111,7 +193,61 @@ def add_parsers(sub) -> None:
 def _spec(args):
     from .schema import load_study
 
-    return load_study(args.file).spec(args.profile)
+    return load_study(_study_file(args.file)).spec(args.profile)
+
+
+_LIST = "all of them: moisac study list"
+
+
+def _study_file(name: str) -> str:
+    """FILE of a study verb: a path as given, or a study name looked up in ./studies and the repository's
+    studies/ without regard to case (Fig6_Power); an unknown name is refused with the closest one."""
+    from moisac.names import pick_name
+
+    from .schema import find_study, studies_dir, study_files
+
+    try:
+        return str(find_study(name))
+    except ConfigError:
+        p = Path(name)
+        if p.suffix == ".toml" or p.exists() or len(p.parts) != 1:
+            raise
+    names = list(dict.fromkeys(f.stem for d in (Path("studies"), studies_dir()) if d.is_dir()
+                               for f in study_files(d)))
+    return str(find_study(pick_name("FILE", name, names, "study", _LIST)))
+
+
+def _cmd_list(args) -> int:
+    """Every study file of the folder, read as TOML only (a broken file is listed, not fatal)."""
+    import tomllib
+
+    from .schema import studies_dir, study_files
+
+    folder = Path(args.studies) if args.studies else (Path("studies") if Path("studies").is_dir() else studies_dir())
+    files = study_files(folder)
+    if not files:
+        raise ConfigError("--studies", str(folder), "a folder holding study files (*.toml)")
+    rows = []
+    for f in files:
+        try:
+            raw = tomllib.loads(f.read_text())
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+            rows.append((f.stem, "?", f"(unreadable: {type(e).__name__})", ""))
+            continue
+        name = str(raw.get("name", f.stem))
+        title = str(raw.get("title", raw.get("description", ""))).splitlines()[0] if raw.get(
+            "title", raw.get("description")) else ""
+        kind = str(raw.get("plot", {}).get("kind", "?")) if isinstance(raw.get("plot"), dict) else "?"
+        fig = Path(args.out) / f"{name}.png"
+        rows.append((name, kind, title, f"{fig}" + ("" if fig.is_file() else " (not drawn yet)")))
+    w = max(len(r[0]) for r in rows)
+    k = max(len(r[1]) for r in rows)
+    print(f"{len(rows)} studies in {folder} (`moisac study run NAME --profile quick|paper`):")
+    for name, kind, title, fig in rows:
+        print(f"  {name:<{w}}  {kind:<{k}}  {title}")
+        if fig:
+            print(f"  {'':<{w}}  {'':<{k}}  -> {fig}")
+    return 0
 
 
 def _check_exec(args) -> None:
@@ -142,11 +278,14 @@ def _only_methods(spec, methods: str | None):
         return spec
     import dataclasses
 
+    from moisac.names import pick_name
+
     names = tuple(dict.fromkeys(m.strip() for m in methods.split(",") if m.strip()))
-    unknown = [m for m in names if m not in spec.methods]
-    if not names or unknown:
+    if not names:
         raise ConfigError("--methods", methods,
                           f"methods of {spec.path} [{spec.profile}]: {', '.join(spec.methods)}")
+    names = tuple(pick_name("--methods", m, list(spec.methods), "method",
+                            f"the methods of study {spec.name} [{spec.profile}]") for m in names)
     return dataclasses.replace(spec, methods=tuple(m for m in spec.methods if m in names))
 
 
@@ -195,6 +334,8 @@ def _cmd_run(args) -> int:
                 units = len(api.units(jp.job())[0])
                 extra = f"  ({units} {'trained agent' if m.trains else 'search'}{'s' * (units > 1)} "\
                         "for every weight)"
+            if gradient_steps_note(jp.job()):
+                extra += "  (no gradient step: episodes x T <= learning_starts)"
             print(f"  job {jp.key}  {jp.method:<16} K={len(jp.runs):<3} episodes={jp.runs[0].episodes:<5} "
                   f"T={jp.runs[0].scenario.horizon.slots}{extra}")
             for r in jp.runs:
@@ -204,11 +345,21 @@ def _cmd_run(args) -> int:
     return _run_one(spec, args.cache, args, jobs)
 
 
+def _warn_no_learning(spec, cache, workers: int) -> None:
+    """One line if some pending DRL jobs of the study end before their first gradient step."""
+    plans = _describe(spec, cache, workers)[1]
+    notes = [n for n in (gradient_steps_note(jp.job()) for jp in plans) if n]
+    if notes:
+        print(f"moisac: warning: {spec.name} [{spec.profile}]: {len(notes)} of {len(plans)} job(s) to run do no "
+              f"gradient step ({notes[0]})", file=sys.stderr)
+
+
 def _run_one(spec, cache, args, jobs=None) -> int:
     import time
 
     from .study import run_study
 
+    _warn_no_learning(spec, cache, args.workers)
     t0 = time.time()
     s = run_study(spec, cache, workers=args.workers, backend=args.backend, address=args.address,
                   device=args.device, progress=not args.quiet, jobs=jobs)
@@ -270,7 +421,7 @@ def _cmd_plot(args) -> int:
 def _cmd_table(args) -> int:
     import pandas as pd
 
-    from .results import load, summarize
+    from .results import NoResults, load, summarize
 
     from .study import plan_study
 
@@ -281,7 +432,10 @@ def _cmd_table(args) -> int:
     if args.eval_curve and not spec.run.get("eval_every"):
         raise ConfigError("run.eval_every", spec.run.get("eval_every"), "an integer > 0 for --eval-curve (this "
                           "profile evaluates only after training)", source=f"{args.file} [profile {spec.profile}]")
-    df = load(spec, cache=args.cache, stale=args.stale)
+    try:
+        df = load(spec, cache=args.cache, stale=args.stale)
+    except NoResults:  # an empty cache: said below as "n of n runs missing", with the command that fills it
+        df = pd.DataFrame()
     n, have = len(p.unique), len(set(df["key"])) if len(df) else 0
     if have < n:
         print(f"moisac: {n - have} of {n} runs missing: run `moisac study run {args.file} --profile {spec.profile}"
@@ -320,26 +474,26 @@ def _cmd_reproduce(args) -> int:
     _check_exec(args)
     folder = Path(args.studies) if args.studies else (Path("studies") if Path("studies").is_dir() else studies_dir())
     files = study_files(folder)
-    if args.only:
-        files = [f for f in files if f.stem in args.only]
-        missing = set(args.only) - {f.stem for f in files}
-        if missing:
-            raise ConfigError("--only", sorted(missing)[0], f"a study in {folder}: {[f.stem for f in study_files(folder)]}")
+    if args.only:  # names without regard to case; an unknown one refused with the closest name
+        from moisac.names import pick_name
+
+        only = {pick_name("--only", n, [f.stem for f in files], "study", _LIST) for n in args.only}
+        files = [f for f in files if f.stem in only]
     if not files:
         raise ConfigError("--studies", str(folder), "a folder holding study files (*.toml)")
     specs = [load_study(f).spec(args.profile) for f in files]  # every file is checked before anything runs
     if args.dry_run:
         for spec in specs:
-            p, plans = _describe(spec, Path(args.results) / spec.name, args.workers)
+            p, plans = _describe(spec, Path(args.cache) / spec.name, args.workers)
             print(f"{spec.name:<22} {len(p.unique):>4} runs, {len(p.done):>4} done, {len(plans):>3} job(s) to run")
         return 0
     rc = 0
     outer = tqdm(specs, desc="studies", unit="study", disable=args.quiet, file=sys.stderr, position=0)
     for spec in outer:
         outer.set_postfix_str(spec.name)
-        rc = max(rc, _run_one(spec, Path(args.results) / spec.name, args))
+        rc = max(rc, _run_one(spec, Path(args.cache) / spec.name, args))
         try:
-            for path in plot_study(spec, Path(args.results) / spec.name, args.out):
+            for path in plot_study(spec, Path(args.cache) / spec.name, args.out):
                 print(path)
         except RuntimeError as e:
             print(f"moisac: {e}", file=sys.stderr)

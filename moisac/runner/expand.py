@@ -11,10 +11,14 @@ SHA-256 (first 16 hex digits) of the canonical JSON of its resolved config:
      it after the method's settings, the study's table and the sweep point,
      methods whose numbers depend on the channel knowledge (`Method.knowledge`): "knowledge"}
 
-`version` is `code_version(method)`: a hash of the source of `solvers.api.CORE_CODE` and of the
-method's `code` modules with every module of this repository that they import (directly or not),
-each parsed with `ast` and with docstrings dropped, so that comments, docstrings and formatting do not
-invalidate the cache but any change of code does. Fields that a method ignores (hyperparameters for a
+`version` is `code_version(method)`: a hash of the source of `solvers.api.CORE_CODE` (the core and the
+registry's contract, `solvers.registry`) and of the method's `code` modules with every module of this
+repository that they import (directly or not, at the top or inside functions), each parsed with `ast`
+and with docstrings dropped, so that comments, docstrings and formatting do not invalidate the cache
+but any change of code does; and of the method's own record (`record_text`: its family, solve
+function, settings, scenario overrides, extra solver settings, options type). The method table
+(`solvers.methods`) is not hashed as a file, so adding or changing one method changes no other
+method's key. Fields that a method ignores (hyperparameters for a
 convex baseline) are left out, so sweeping them does not duplicate its runs. Nothing of the study (its
 name, title, profile name, plot) enters the key.
 """
@@ -34,7 +38,8 @@ from solvers import api
 
 from .schema import Spec
 
-__all__ = ["Run", "JobPlan", "expand", "group", "code_version", "code_files", "run_key", "base_key", "FORMAT"]
+__all__ = ["Run", "JobPlan", "expand", "group", "code_version", "code_files", "record_text", "run_key", "base_key",
+           "FORMAT"]
 
 FORMAT = 1  # the layout of a run's result; bump when it changes
 # Options fields that set how a run's numbers are computed, not which (as the device): left out of the
@@ -42,12 +47,10 @@ FORMAT = 1  # the layout of a run's result; bump when it changes
 KEYLESS = {"hp": ("update",)}
 # Options fields added after runs were committed, left out of the key at their default (which is what
 # those runs used), so that the committed runs keep their keys.
-LATE_DEFAULTS = {"hp": {"policy_delay": 1}}
+LATE_DEFAULTS = {"hp": {"policy_delay": 1, "joint_step": False}}
 
 _ROOT = Path(__file__).resolve().parents[2]
 _PACKAGES = ("moisac", "solvers")  # the repository's code; anything else imported is a dependency
-# hashed, not followed: solvers.api imports every solver (inside its functions) and many solvers import it
-_LEAVES = ("solvers.api",)
 
 
 def _normalised_source(path: Path) -> str:
@@ -108,18 +111,43 @@ def code_files(modules: tuple[str, ...]) -> tuple[str, ...]:
         if p is None:
             raise KeyError(f"code module {m!r}: no such module in {_ROOT} (solvers.api.Method.code)")
         seen[m] = p
-        if m not in _LEAVES:
-            todo += sorted(_imports(m, p) - set(seen))
+        todo += sorted(_imports(m, p) - set(seen))
     return tuple(sorted(str(p.relative_to(_ROOT)) for p in seen.values()))
+
+
+def _ref(obj: Any) -> Any:
+    """A stable name of a solve function: "module:qualname", a string ref as it is, or an object's
+    class with the names of its fields (`solvers.adapters.episodic.episodic(episode)`)."""
+    if obj is None or isinstance(obj, str):
+        return obj
+    fields = getattr(obj, "__dataclass_fields__", None)
+    if fields is not None and not isinstance(obj, type):
+        return {"class": _ref(type(obj)), **{k: _ref(getattr(obj, k)) for k in fields}}
+    mod, name = getattr(obj, "__module__", None), getattr(obj, "__qualname__", None)
+    return f"{mod}:{name}" if mod and name else type(obj).__qualname__
+
+
+def record_text(method: str) -> str:
+    """The fields of a method's registry record that decide its numbers, as canonical JSON (hashed into
+    its code version): family, solve function, settings, scenario overrides, extra solver settings,
+    channel knowledge, trains, batching, options type. Not its label, colour or help."""
+    m = api.method(method)
+    o = m.options
+    rec = {"family": m.family, "solve": _ref(m.solve), "settings": dict(m.settings), "scenario": dict(m.scenario),
+           "extra": dict(m.extra), "knowledge": m.knowledge, "trains": m.trains, "batching": m.batching,
+           "answers_all_weights": m.answers_all_weights,
+           "options": None if o is None else {"name": o.name, "type": _ref(o.type), "locked": list(o.locked),
+                                              "from_run": list(o.from_run)}}
+    return json.dumps(rec, sort_keys=True, separators=(",", ":"), default=str)
 
 
 def code_version(method: str) -> str:
     """A hash of the code that determines a method's numbers (see the module docstring)."""
-    return _version(tuple(api.method(method).code))
+    return _version(tuple(api.method(method).code), record_text(method))
 
 
 @functools.lru_cache(maxsize=None)
-def _version(code: tuple[str, ...]) -> str:
+def _version(code: tuple[str, ...], record: str) -> str:
     core = {str(p.relative_to(_ROOT)) for m in api.CORE_CODE if (p := _module_file(m)) is not None}
     files = sorted(core | set(code_files(code)))
     h = hashlib.sha256()
@@ -127,6 +155,7 @@ def _version(code: tuple[str, ...]) -> str:
         p = _ROOT / rel
         h.update(rel.encode())
         h.update(_normalised_source(p).encode() if p.exists() else b"<missing>")
+    h.update(record.encode())
     return h.hexdigest()[:12]
 
 

@@ -24,16 +24,33 @@ import pandas as pd
 from solvers import api
 
 from .schema import METRICS, Spec, load_study
-from .study import plan_study, stale_index
+from .study import default_cache, plan_study, stale_index
 
 __all__ = ["load", "curves", "eval_curves", "eval_table", "trajectories", "fronts", "pareto_table", "costs", "summarize",
-           "ci95", "to_csv", "resolve_spec"]
+           "ci95", "to_csv", "resolve_spec", "require_results", "NoResults"]
 
 CURVE_METRICS = ("return", "rate", "gain_db", "energy", "penalties", "critic_loss", "actor_loss")
 
 
 def resolve_spec(study: str | Path | Spec, profile: str = "quick") -> Spec:
     return study if isinstance(study, Spec) else load_study(study).spec(profile)
+
+
+class NoResults(FileNotFoundError):
+    """The cache folder of a study holds no run at all (not even of an older version of the code)."""
+
+
+def require_results(spec: Spec, cache: str | Path | None = None) -> Path:
+    """The study's cache folder (`default_cache`: ``results/<study>`` under the working directory unless
+    `cache` is given) if it holds at least one run; else `NoResults`, naming the folder it looked in."""
+    root = default_cache(spec, cache)
+    runs = root / "runs"
+    if not (runs.is_dir() and any(runs.iterdir())):
+        where = "" if cache is not None else f" (the default, results/{spec.name} under {Path.cwd()})"
+        raise NoResults(f"no results of study {spec.name!r} [{spec.profile}] in {root.resolve()}{where}: run "
+                        f"`moisac study run {spec.name} --profile {spec.profile}` there, or pass cache= the folder "
+                        f"that holds them")
+    return root
 
 
 def _rows(spec: Spec, cache: str | Path | None, stale: bool = False):
@@ -56,8 +73,14 @@ def load(study: str | Path | Spec, profile: str = "quick", cache: str | Path | N
     evaluation metrics (return, rate, gain_db, energy, penalties).
 
     With `stale`, a run not done under the current code version takes the result of the same config
-    computed by an older version of the code, if the cache holds one (column stale = True)."""
+    computed by an older version of the code, if the cache holds one (column stale = True).
+
+    A cache folder that holds no run at all is refused (`NoResults`, naming the folder), unless
+    `include_pending` asks for the runs that are not done: a study read from the wrong folder is an
+    error, not an empty table."""
     spec = resolve_spec(study, profile)
+    if not include_pending:
+        require_results(spec, cache)
     out = []
     for r, base, res in _rows(spec, cache, stale):
         if res is None and not include_pending:

@@ -1,4 +1,4 @@
-"""Per-slot convex baselines (issue 4): SDR and alternating optimisation with cvxpy and Clarabel.
+"""Per-slot convex baselines (beyond the paper): SDR and alternating optimisation with cvxpy and Clarabel.
 
 Modules (each problem stated once, in its module docstring):
 
@@ -18,7 +18,7 @@ from .bs_step import BSResult, bs_sdr
 from .closed_forms import mrt, sensing_closed_form, water_filling, wmmse, zero_forcing
 from .irs_step import IRSResult, irs_elementwise_gain, irs_elementwise_weighted, irs_sdr
 from .slot import Slot, SlotWeights, slot_from_scenario
-from .trajectories import METHODS, EpisodeConfig, run_episode
+from .trajectories import FLIGHTS, EpisodeConfig, run_episode
 
 __all__ = [
     "Slot", "SlotWeights", "slot_from_scenario",
@@ -26,5 +26,5 @@ __all__ = [
     "sensing_closed_form", "mrt", "zero_forcing", "wmmse", "water_filling",
     "ao_gain", "ao_sum_rate", "ao_weighted", "tradeoff", "TradeOff",
     "sensing_bound", "sum_rate_bound", "sum_rate_bound_slot", "episode_draws", "episode_bounds",
-    "METHODS", "EpisodeConfig", "run_episode",
+    "FLIGHTS", "EpisodeConfig", "run_episode",
 ]

@@ -119,8 +119,8 @@ def run(slots: int = 8, seed: int = 0, episode_slots: int = 10) -> None:
           f"(min {min(eps_ratio):.3f}, max {max(eps_ratio):.3f}, {len(eps_ratio)} points)")
 
     sc_ep = sc.with_overrides({"horizon.slots": episode_slots})
-    for method in ("ao-greedy", "ao-hover"):
-        a, ep = _ms(lambda: run_episode(method, sc_ep, seed=0, channel_knowledge="full"))
+    for method, flight in (("ao-greedy", "greedy"), ("ao-hover", "hover")):
+        a, ep = _ms(lambda: run_episode(flight, sc_ep, seed=0, channel_knowledge="full"))
         print(f"{method + f' episode, full knowledge, T={episode_slots}':46s} {a / episode_slots:>14.2f}"
               f"   (mean R {ep['rate'].mean():.2f}, G {ep['gain_db'].mean():.1f} dB)")
     for name, st in (("BS", bs_step.STATS), ("IRS", irs_step.STATS)):

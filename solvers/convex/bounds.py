@@ -1,6 +1,6 @@
 """Per-slot bounds to report beside any method's results, and the environment's channel draws.
 
-* Sensing optimum (MODEL.md): ``G <= beta_br L^2 M P_max`` for every (W, theta)
+* Sensing optimum (docs/model.md): ``G <= beta_br L^2 M P_max`` for every (W, theta)
   (`physics.sensing_gain_bound`), reached by `closed_forms.sensing_closed_form`.
 * Sum-rate upper bound, interference-free with the best phases per user:
   ``SINR_n <= ||w_n||^2 g_n / sigma^2`` with ``g_n = max_theta ||h~_n(theta)||^2``, so

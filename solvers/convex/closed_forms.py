@@ -1,6 +1,6 @@
 """Closed forms and classical beamformers, batched over leading dimensions.
 
-* `sensing_closed_form`: MODEL.md's sensing optimum, ``theta_l = arg b_l - arg alpha_br_l`` and every
+* `sensing_closed_form`: docs/model.md's sensing optimum, ``theta_l = arg b_l - arg alpha_br_l`` and every
   beam along alpha_b, which gives ``G = beta_br L^2 M P_max`` (`physics.sensing_gain_bound`).
 * `mrt`, `zero_forcing`: maximum-ratio transmission (equal power) and zero-forcing with water-filling.
 * `wmmse`: weighted MMSE (Shi, Razaviyayn, Luo, He 2011) for the sum rate under ``sum ||w_n||^2 <= P``.
@@ -37,7 +37,7 @@ def water_filling(g: np.ndarray, p_max: float) -> np.ndarray:
 
 
 def sensing_closed_form(slot: Slot, split: str = "best_rate") -> tuple[np.ndarray, np.ndarray]:
-    """(W, theta) of the sensing optimum (MODEL.md): theta aligns the IRS towards the target, every w_n
+    """(W, theta) of the sensing optimum (docs/model.md): theta aligns the IRS towards the target, every w_n
     is along alpha_b. Any power split gives the same G; ``split="best_rate"`` puts all the power on
     the user with the strongest composite channel along alpha_b (the sum rate of users sharing one
     beam is convex in the split, so a vertex of the simplex is best); ``"equal"`` splits it evenly

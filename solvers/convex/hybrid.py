@@ -1,6 +1,6 @@
-"""The hybrid method (issue 4, item 6): a DRL agent flies the UAV, a per-slot solver sets W and theta.
+"""The flight-only hybrid method (beyond the paper): a DRL agent flies the UAV, a per-slot solver sets W and theta.
 
-The environment is `moisac.wrappers.FlightOnlyVecEnv` (K copies of the MDP whose action is only
+The environment is `moisac.wrappers.FlightOnlyWrapper` (K copies of the MDP whose action is only
 ``(speed, yaw)``; its module docstring gives the slot's order: the move of Eq. 15, the slot's channels
 under "los" or "full" knowledge, the beamformer, `moisac.mdp.encode_action`, the wrapped environment's
 step). This module gives it its beamformer, `SlotBeamformer`: for each copy, (W, theta) for the
@@ -185,7 +185,7 @@ def _tradeoff_solve(slot: Slot, weights: SlotWeights) -> SlotSolution:
 
 
 class SlotBeamformer:
-    """The hybrid's beamformer (`moisac.wrappers.FlightOnlyVecEnv`): ``(channels) -> W, theta`` per copy.
+    """The hybrid's beamformer (`moisac.wrappers.FlightOnlyWrapper`): ``(channels) -> W, theta`` per copy.
 
     For the K copies of ``scenarios``, given one slot's `physics.Channels` (leading dimension K), it solves
     (W (K, M, N), theta (K, L)) for each copy's zeta-weighted slot objective with ``solver`` "fast"
@@ -228,8 +228,8 @@ class SlotBeamformer:
         return {"W": W, "theta": th, **out}
 
 
-class FlightOnlyVecEnv(wrappers.FlightOnlyVecEnv):
-    """`moisac.wrappers.FlightOnlyVecEnv` over a `moisac.vec.BatchedIRSISACEnv` of ``scenarios`` with the
+class FlightOnlyVecEnv(wrappers.FlightOnlyWrapper):
+    """`moisac.wrappers.FlightOnlyWrapper` over a `moisac.vec.BatchedIRSISACEnv` of ``scenarios`` with the
     per-slot solver `SlotBeamformer` (module docstring): the agent flies (speed, yaw in [-1, 1]^2), the
     solver sets W and theta for the zeta-weighted slot objective at the slot's scoring position.
 

@@ -1,6 +1,6 @@
 """One slot's data for the per-slot solvers, and the slot objective they share.
 
-A `Slot` holds one slot's channels (MODEL.md, Eqs. 1-7, 14) plus sigma^2 and P_max. Everything the
+A `Slot` holds one slot's channels (docs/model.md, Eqs. 1-7, 14) plus sigma^2 and P_max. Everything the
 solvers need is computed by `moisac.physics`; this module only packages it:
 
 * composite rows ``h~_n = h_bu_n^H + h_ru_n^H Phi H_br`` (`physics.composite_channel`),

@@ -3,7 +3,8 @@
 A per-slot method does not plan, so the UAV is flown by a simple rule and every slot's (W, theta)
 comes from the trade-off sweep `ao.tradeoff` for the zeta-weighted slot objective:
 
-The registry (`solvers.api`) names the methods and the flight rule each one uses (`FLIGHTS`):
+The flight rules (`FLIGHTS`; a convex method's registry record names its rule, ``extra["flight"]``,
+and the adapter `solvers.adapters.convex` passes it to `run_episode`):
 
 * ``ao-hover`` (rule "hover"): the best point of a coarse grid for the steady-state slot objective (mean / LoS
   channels; hovering costs the same energy everywhere, so only f matters), reached in a straight line
@@ -14,7 +15,7 @@ The registry (`solvers.api`) names the methods and the flight rule each one uses
 Grid candidates are scored by a cheap proxy (`proxy_values`: the better of the closed-form sensing
 optimum and WMMSE followed by element-wise phases for f, batched over candidates); the chosen point
 gets the full sweep. Each episode steps ``moisac.env.IRSISACEnv(scenario)`` reset with ``seed``: the
-chosen (W, theta, v, yaw) is encoded with `solvers.heuristic.encode_action`, so the environment scores
+chosen (W, theta, v, yaw) is encoded with `moisac.mdp.encode_action`, so the environment scores
 it exactly as it scores a DRL action. Under ``mdp.evaluate_at="after_move"`` W and theta are solved for
 the position after the move.
 
@@ -31,9 +32,9 @@ import numpy as np
 
 from moisac import physics
 from moisac.env import IRSISACEnv
-from moisac.mdp import decode_action, energy_bounds, move_uav
+from moisac.mdp import decode_action, encode_action, energy_bounds, move_uav
 from moisac.scenario import Scenario
-from solvers.heuristic import encode_action, min_power_speed
+from solvers.heuristic import min_power_speed
 
 from .ao import TradeOff, tradeoff
 from .bounds import future_draws, sensing_bound, sum_rate_bound, users_from_obs
@@ -41,32 +42,16 @@ from .closed_forms import sensing_closed_form, wmmse
 from .irs_step import irs_elementwise_weighted
 from .slot import Slot, SlotWeights, power, slot_from_scenario
 
-__all__ = ["EpisodeConfig", "run_episode", "proxy_values", "hover_point", "solve_slot", "FLIGHTS", "METHODS"]
+__all__ = ["EpisodeConfig", "run_episode", "proxy_values", "hover_point", "solve_slot", "FLIGHTS"]
 
 FLIGHTS = ("hover", "greedy")  # the flight rules implemented here; a convex method names its rule
 
 
-def _flight(method: str) -> str:
-    """The flight rule of a method: its registry record's ``extra["flight"]`` (`solvers.api`), or a
-    rule named directly."""
-    if method in FLIGHTS:
-        return method
-    from solvers import api
-
-    m = api.REGISTRY.get(method)
-    rule = m.extra.get("flight") if m is not None else None
+def _flight(rule: str) -> str:
+    """`rule` if it is one of `FLIGHTS`, else ValueError."""
     if rule not in FLIGHTS:
-        raise ValueError(f"method must be one of {list(api.methods(family='convex'))} (or a flight rule "
-                         f"{FLIGHTS}), got {method!r}")
+        raise ValueError(f"flight rule must be one of {list(FLIGHTS)}, got {rule!r}")
     return rule
-
-
-def __getattr__(name: str):
-    if name == "METHODS":  # the registered convex methods (solvers.api.REGISTRY)
-        from solvers import api
-
-        return api.methods(family="convex")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -119,14 +104,14 @@ def hover_point(scenario: Scenario, q_u: np.ndarray, cfg: EpisodeConfig | None =
     return q[top[int(np.argmax(vals))], :2]
 
 
-def run_episode(method: str, scenario: Scenario, seed: int, channel_knowledge: str = "full",
+def run_episode(flight: str, scenario: Scenario, seed: int, channel_knowledge: str = "full",
                 config: EpisodeConfig | None = None) -> dict[str, np.ndarray]:
-    """One episode of ``ao-hover`` or ``ao-greedy`` (module docstring) on ``IRSISACEnv(scenario)`` reset
-    with ``seed``. Returns per-slot arrays: position (T, 3), rate, gain, gain_db, energy, violation,
+    """One episode of flight rule `flight` ("hover": ``ao-hover``, "greedy": ``ao-greedy``; module
+    docstring) on ``IRSISACEnv(scenario)`` reset with ``seed``. Returns per-slot arrays: position (T, 3), rate, gain, gain_db, energy, violation,
     reward (T,) and start (3,) as the DRL rollout, plus W (T, M, N), theta (T, L), speed, yaw, the
     solver's own prediction pred_rate / pred_gain / value (equal to the environment's numbers for "full"
     knowledge), and the per-slot bounds gain_bound (linear) and rate_bound (realised channel)."""
-    flight = _flight(method)
+    flight = _flight(flight)
     if channel_knowledge not in ("full", "los"):
         raise ValueError(f"channel_knowledge must be 'full' or 'los', got {channel_knowledge!r}")
     cfg = config or EpisodeConfig()

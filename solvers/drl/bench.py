@@ -3,8 +3,9 @@
 For each method and agent count K it runs `solvers.drl.train.train` itself (collect: act, env step,
 store; train: replay sample, gradient step, priorities) at the converge sizes (networks 64 wide,
 batch 64, T = 100), once with the product's update path (``HParams.update = "compiled"``) and once with
-the baseline (``"eager"``, the loop as it was before the compiled path), side by side in one process,
-and prints one line per (method, K)::
+the baseline (``"eager"``, the loop as it was before the compiled path), side by side in one process
+and in turn (``--repeat`` times each, the best rate of each path kept), and prints one line per
+(method, K)::
 
     METHOD K=k slots_per_s=S baseline_slots_per_s=B gflops=G peak_gflops=P peak_frac=F speedup=S/B ...
 
@@ -113,21 +114,28 @@ def slot_flops(method: str, K: int, update: str, hp: dict | None = None) -> int:
 
 
 def run(methods: Sequence[str] = ("ddpg", "sac", "gdmddpg"), Ks: Sequence[int] = (1, 16, 64),
-        episodes: int = 2) -> list[str]:
+        episodes: int = 2, hp: dict | None = None, repeat: int = 2) -> list[str]:
     """Print (and return) one line per (method, K); see the module docstring. The product path and the
     baseline are measured one after the other for each (method, K), so that a drift of the machine's
-    speed between hours falls on both."""
+    speed between hours falls on both, `repeat` times in turn (product, baseline, product, ...), each
+    path's best rate kept: a load that comes and goes falls on both paths, not on whichever ran in it.
+    ``hp``: hyperparameters of the product path only (as ``{"joint_step": True}``); the baseline is
+    always the eager update with the preset's own."""
+    hp = dict(hp or {})
     peak0 = matmul_peak_gflops()
     print(f"bench train: the real training loop at converge sizes {CONVERGE_SIZES}, T = {T}, one update per slot; "
           f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); {WARMUP_EPISODES} warm-up episodes, "
-          f"then {episodes} timed (1 at K >= 64); product path update=compiled, baseline update=eager", flush=True)
+          f"then {episodes} timed (1 at K >= 64), best of {repeat} in turn; product path update=compiled{''.join(f' {k}={v}' for k, v in hp.items())}, "
+          f"baseline update=eager", flush=True)
     lines = []
     for method in methods:
         for K in Ks:
             n = 1 if K >= 64 else episodes
-            s = loop_rate(method, K, "compiled", n)
-            b = loop_rate(method, K, "eager", n)
-            f_new, f_old = slot_flops(method, K, "compiled"), slot_flops(method, K, "eager")
+            s = b = 0.0
+            for _ in range(max(1, int(repeat))):  # in turn, the best of each
+                s = max(s, loop_rate(method, K, "compiled", n, hp))
+                b = max(b, loop_rate(method, K, "eager", n))
+            f_new, f_old = slot_flops(method, K, "compiled", hp), slot_flops(method, K, "eager")
             g = f_new * s / K / 1e9  # FLOPs per loop step x loop steps per second
             line = (f"{method} K={K} slots_per_s={s:.0f} baseline_slots_per_s={b:.0f} gflops={g:.4g} "
                     f"peak_gflops={peak0:.1f} peak_frac={g / peak0:.3g} speedup={s / b:.2f} "

@@ -6,8 +6,8 @@
     checkpoint.pt   the `RunState`: networks, optimiser states, replay buffer, every random state and the
                     rows so far, under the job's key; written atomically
 
-One consistent state (issue 12). Every file is written atomically (`moisac.atomic.atomic_write`); a save
-writes episodes.csv, then eval.csv, then checkpoint.pt, the commit point: a kill before it leaves the
+One consistent state, whatever moment the process is killed at (docs/reliability.md). Every file is
+written atomically (`moisac.atomic.atomic_write`); a save writes episodes.csv, then eval.csv, then checkpoint.pt, the commit point: a kill before it leaves the
 previous checkpoint, which the next run resumes from. The CSVs are always rewritten from the run state
 when a run starts (from the checkpoint's rows on a resume, header-only on a fresh start), so whatever a
 kill left, the directory after any later run is what an uninterrupted run leaves. The rows to read back

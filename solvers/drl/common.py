@@ -62,7 +62,7 @@ class HParams:
     """The diffusion noise schedule."""
     clip_denoised: bool = True
     """(choice) Clip the x_0 estimate inside each reverse step, as the reference GDM implementation does
-    (see diffusion.reverse_chain); False is MODEL.md's literal Eq. 39, which with the VP schedule
+    (see diffusion.reverse_chain); False is docs/model.md's literal Eq. 39, which with the VP schedule
     saturates ~94% of the untrained actor's outputs at +-1, where the clip has no gradient."""
     noise_sigma: float = 0.2
     """(choice) sigma^ of the noise perturbation (Eq. 42)."""
@@ -74,7 +74,7 @@ class HParams:
     f_min: int = 3000
     """RPER's F_min, the smallest window of recent transitions sampled from (Eq. 43, Table I)."""
     rho: float = 0.996
-    """The recency rho of ERE and RPER, how fast the sampled window shrinks (Eq. 43, MODEL.md)."""
+    """The recency rho of ERE and RPER, how fast the sampled window shrinks (Eq. 43, docs/model.md)."""
     beta1: float = 0.6
     """The priority exponent of PER and RPER (Eq. 45)."""
     beta2_start: float = 0.4
@@ -88,6 +88,12 @@ class HParams:
     policy_delay: int = 1
     """The actor's step (and the soft target update) runs every policy_delay-th gradient step, as TD3's
     delayed policy updates (Fujimoto et al. 2018); the critic steps every time. 1 is the paper."""
+    joint_step: bool = False
+    """Both losses from the same parameters, as one graph with one backward pass: the actor's step reads
+    the Q network as it was before its own step of the same update (the paper's Algorithm 1, and TD3, read
+    it after), and what of Q depends on the state alone (the channel beam head's network output at s) is
+    computed once for both losses. Fewer FLOPs and one compiled call instead of two per gradient step;
+    different numbers, so it enters the cache key. False is the paper's order."""
     sac_init_alpha: float = 1.0
     """(choice) SAC's initial temperature, learned towards the target entropy -A."""
     alpha_lr: float = 5e-4
@@ -96,7 +102,7 @@ class HParams:
     """(choice) Weight-conditioned training (TrainSpec.conditioning = "zeta"): each episode's zeta is drawn
     from Dirichlet(zeta_alpha, zeta_alpha, zeta_alpha); 1 is uniform on the simplex, < 1 favours its
     corners."""
-    # -- how the learners cope with this task (issue 10); the paper's form is the first value of each --
+    # -- how the learners cope with this task (docs/drl.md); the paper's form is the first value of each --
     critic: Literal["mlp", "split"] = "split"
     """(choice) The critic's structure: "mlp" is the paper's one network Q(s, a); "split" is
     Q = r^(s, a) + C(s, speed, yaw), exact because the beam never moves the UAV (nets.SplitCritic)."""

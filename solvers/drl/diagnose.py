@@ -26,7 +26,7 @@ zeta2 eta2 G' (``info["reward_terms"][:, 0] + [:, 1]``). Per agent k, and as a m
                               G_t - r_beam_t (= r_flight_t + gamma G_{t+1})
    (SAC: the heads of q1.)
 2. The action gradient. g = dQ/da at the visited (s_t, a_t), a_t the greedy action, split into the
-   groups of the action layout (MODEL.md): "W" = Re W and Im W (entries 0 .. 2MN-1), "theta" = the L
+   groups of the action layout (docs/model.md): "W" = Re W and Im W (entries 0 .. 2MN-1), "theta" = the L
    phases, "speed" (entry A-2) and "yaw" (entry A-1); the flight-only hybrid's action is (speed, yaw)
    and has no W or theta (None). Per group:
        rms         sqrt(mean g^2) over the visited slots and the group's entries: the size of the signal

@@ -1,4 +1,4 @@
-"""The diffusion actor's noise schedules and reverse chain (Eqs. 31-41, MODEL.md).
+"""The diffusion actor's noise schedules and reverse chain (Eqs. 31-41, docs/model.md).
 
 Reverse step, from x_G ~ N(0, I) down to x_0 (the action):
     x_{g-1} = (x_g - beta_g / sqrt(1 - abar_g) * tanh(eps_eta(x_g, g, s))) / sqrt(alpha_g) + sqrt(beta~_g) z,
@@ -131,7 +131,7 @@ def reverse_chain(eps: Callable[[Tensor, int], Tensor], schedule: Schedule, nois
     ``noise`` (G, ..., A) holds standard normals: noise[0] is x_G, noise[j] (j = 1..G-1) is z of the
     step g = G - j + 1 (step g = 1 adds none). Returns x_0 clipped to [-1, 1].
 
-    ``clip_denoised=False`` is MODEL.md's mean, Eq. 39. ``True`` computes the same mean the paper's
+    ``clip_denoised=False`` is docs/model.md's mean, Eq. 39. ``True`` computes the same mean the paper's
     way round, Eq. 38 then Eq. 37, but clips the estimate x^_0 to [-1, 1] in between (DDPM practice,
     as Diffusion-QL does): kappa = c0 clip(x^_0) + c1 x_g; without the clip both are one formula.
     ``squash=False`` uses the denoiser's eps as it is, without Eq. 39's tanh. ``return_raw`` returns

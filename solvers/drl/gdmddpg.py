@@ -17,7 +17,8 @@ reward r = r_beam + r_flight is learned in two parts:
     L_Q    = mean_b c_b [(r^(s_b, a_b) - r_beam_b)^2 + (C(s_b, a_b) - y_C_b)^2]
 
 `update` reads as those lines: `_critic_loss`, the critic's Adam step, `_actor_loss`, the actor's, the
-soft update. With ``compiled`` (``HParams.update``) the two losses run as `torch.compile` graphs, and the
+soft update (with ``hp.joint_step``: both losses from the same parameters in `_joint_loss`, one backward
+pass, both steps, the soft update). With ``compiled`` (``HParams.update``) the two losses run as `torch.compile` graphs, and the
 actor's loss reads the critic through a frozen view (the same values; no critic weight gradients).
 """
 
@@ -32,7 +33,7 @@ from torch import Tensor
 from .common import Compiled, HParams, SoftUpdate, make_generators, randn, td_target
 from .diffusion import Schedule, StackedSchedule, reverse_chain_raw
 from .nets import ActionHead, Denoiser, MLPActor, frozen_view, make_critic, use_real_arithmetic
-from .optim import BatchedAdam
+from .optim import BatchedAdam, step_together
 
 __all__ = ["GDMDDPG"]
 
@@ -111,10 +112,12 @@ class GDMDDPG:
         self.compiled = hp.update == "compiled" if compiled is None else bool(compiled)
         if self.compiled:
             use_real_arithmetic(*(m for m in (self.critic, self.critic_t, self.critic2, self.critic2_t) if m is not None))
-        # What the actor's loss reads: the critic, or (compiled) a frozen view of it (nets.frozen_view).
-        self._critic_pi = frozen_view(self.critic) if self.compiled else self.critic
+        # What the actor's loss reads: the critic, or (compiled, or the joint step, whose one backward
+        # must give the critic no gradient from the actor's loss) a frozen view of it (nets.frozen_view).
+        self._critic_pi = frozen_view(self.critic) if self.compiled or hp.joint_step else self.critic
         self._closs = Compiled(self._critic_loss, self.compiled, "GDMDDPG's critic loss")
         self._aloss = Compiled(self._actor_loss, self.compiled, "GDMDDPG's actor loss")
+        self._jloss = Compiled(self._joint_loss, self.compiled, "GDMDDPG's joint loss")
         self._act = Compiled(self._act_core, self.compiled, "GDMDDPG's policy")
         self.n_updates = 0  # gradient steps taken (hp.policy_delay)
         self._last_actor_loss = torch.zeros(self.K, dtype=dtype, device=self.device)
@@ -159,6 +162,16 @@ class GDMDDPG:
         s, B = batch.obs, batch.obs.shape[1]
         gamma = self.hp.gamma if batch.discount is None else batch.discount  # gamma^m for n-step batches
         noise_t, noise_pi = self._noise(B), self._noise(B)  # the target's chain, then the actor's
+        if self.hp.joint_step and (self.n_updates + 1) % self.hp.policy_delay == 0:
+            # hp.joint_step: both losses from the parameters before this update, one backward pass
+            # (the actor's loss gives the critic no gradient: it reads a frozen view), then both steps.
+            critic_loss, td, actor_loss = self._jloss(s, batch.act, batch.rew, batch.rew_beam, batch.next_obs,
+                                                      batch.done, batch.weights, gamma, noise_t, noise_pi)
+            step_together(critic_loss + actor_loss, self._ones, self.critic_opt, self.actor_opt)
+            self.n_updates += 1
+            self.soft_update(self.hp.tau)
+            self._last_actor_loss = actor_loss.detach()
+            return {"critic_loss": critic_loss.detach(), "actor_loss": self._last_actor_loss, "td": td}
         critic_loss, td = self._closs(s, batch.act, batch.rew, batch.rew_beam, batch.next_obs, batch.done,
                                       batch.weights, gamma, noise_t)
         self.critic_opt.zero_grad()
@@ -175,8 +188,9 @@ class GDMDDPG:
             self._last_actor_loss = actor_loss.detach()
         return {"critic_loss": critic_loss.detach(), "actor_loss": self._last_actor_loss, "td": td}
 
-    def _critic_loss(self, s, a, r, r_beam, s2, d, w, gamma, noise_t) -> tuple[Tensor, Tensor]:
-        """(L_Q (K,), |TD error| (K, B) of the (first) total Q, for the PER priorities)."""
+    def _critic_loss(self, s, a, r, r_beam, s2, d, w, gamma, noise_t, feats=None) -> tuple[Tensor, Tensor]:
+        """(L_Q (K,), |TD error| (K, B) of the (first) total Q, for the PER priorities). `feats`: the
+        (first) critic's `state_features` of s, if computed already (`_joint_loss`)."""
         critics = (self.critic,) if self.critic2 is None else (self.critic, self.critic2)
         with torch.no_grad():
             a2 = self._policy(self.actor_t, s2, noise=noise_t)
@@ -187,7 +201,7 @@ class GDMDDPG:
         if self.split:
             y = td_target(r - r_beam, gamma, d, q_next)
             for i, q in enumerate(critics):
-                rb, c = q.parts(s, a)
+                rb, c = q.parts(s, a, feats if i == 0 else None)
                 if i == 0:
                     td = rb + c - (y + r_beam)
                 critic_loss = critic_loss + (w * ((rb - r_beam).pow(2) + (c - y).pow(2))).mean(-1)
@@ -200,10 +214,19 @@ class GDMDDPG:
                 critic_loss = critic_loss + (w * e.pow(2)).mean(-1)
         return critic_loss, td.detach().abs()
 
-    def _actor_loss(self, s, noise_pi) -> Tensor:
+    def _joint_loss(self, s, a, r, r_beam, s2, d, w, gamma, noise_t, noise_pi) -> tuple[Tensor, Tensor, Tensor]:
+        """(L_Q, |TD error|, L_mu) of ``hp.joint_step``, from the same parameters; the critic's state
+        features at s (its channel head's network output) serve both, detached in L_mu."""
+        feats = self.critic.state_features(s) if self.split else None
+        critic_loss, td = self._critic_loss(s, a, r, r_beam, s2, d, w, gamma, noise_t, feats)
+        actor_loss = self._actor_loss(s, noise_pi, None if feats is None else feats.detach())
+        return critic_loss, td, actor_loss
+
+    def _actor_loss(self, s, noise_pi, feats=None) -> Tensor:
         """L_mu (K,): -mean_b Q(s_b, mu(s_b)) (+ the pre-squash penalty), through every denoising step."""
         a_pi, u = self._policy(self.actor, s, return_raw=True, noise=noise_pi)
-        actor_loss = -self._critic_pi(s, a_pi).mean(-1)
+        q_pi = self._critic_pi(s, a_pi) if feats is None else self._critic_pi(s, a_pi, feats)
+        actor_loss = -q_pi.mean(-1)
         if self.hp.action_l2 > 0:
             actor_loss = actor_loss + self.hp.action_l2 * self.actor.head.penalty(u)
         return actor_loss

@@ -30,7 +30,7 @@ import numpy as np
 
 __all__ = ["run", "CONVERGE_SLOTS", "CONVERGE_HP"]
 
-CONVERGE_SLOTS = 200_000  # the converge profile: training slots per agent (issue 10)
+CONVERGE_SLOTS = 200_000  # the converge profile: training slots per agent (docs/drl.md)
 CONVERGE_HP = {"hidden": 64, "batch_size": 64}  # the converge profile's hp (a test checks profiles.toml agrees)
 
 

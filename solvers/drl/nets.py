@@ -83,7 +83,7 @@ def sinusoidal_embedding(g: Tensor, dim: int) -> Tensor:
 
 
 class Denoiser(nn.Module):
-    """eps_eta(x_g, g, s) of the diffusion actor (Section V-A-2 of the paper, MODEL.md).
+    """eps_eta(x_g, g, s) of the diffusion actor (Section V-A-2 of the paper, docs/model.md).
 
     The step index g goes through a sinusoidal embedding, FC 16 (ReLU) and FC 8; it is concatenated
     with x_g and the state s and passed through three FC layers (ReLU except the last) of width `hidden`.
@@ -290,7 +290,7 @@ class GaussianActor(nn.Module):
 class ActionFeatures:
     """phi(a): what the critic sees of an ISAC action (``HParams.critic_input``), differentiable in a.
 
-    The action layout is MODEL.md's: Re W (M N), Im W (M N), L phases, speed, yaw, all in [-1, 1].
+    The action layout is docs/model.md's: Re W (M N), Im W (M N), L phases, speed, yaw, all in [-1, 1].
 
     ``"raw"`` (the paper): phi(a) = a.
     ``"decoded"`` **(choice)**: what the environment does with a (`moisac.mdp.decode_action`), less the
@@ -342,7 +342,7 @@ class ChannelBeamHead(nn.Module):
         SINR_n = |h~_n w_n|^2 / (sum_{i != n} |h~_n w_i|^2 + 1),   R^ = sum_n log2(1 + SINR_n)
         G^ = sum_n |(sum_l c_l v_l B_l) w_n|^2      (Eq. 14, c in the place of conj(b))
     Nothing of the geometry is given: the channels are regressed, through this form, on the observed
-    beam reward. The form is the model's (MODEL.md), so the gradient in (W, theta) has the structure of
+    beam reward. The form is the model's (docs/model.md), so the gradient in (W, theta) has the structure of
     the true one wherever the learned channels fit. alpha and beta absorb the reward's weights and the
     gap between the rate at a mean channel and the mean rate over the Rician draws. s (K, B, S), a
     (K, B, 2 M N + L + 2) -> (K, B).
@@ -361,7 +361,9 @@ class ChannelBeamHead(nn.Module):
 
     def channels(self, s: Tensor) -> tuple[list[Tensor], Tensor, Tensor, Tensor]:
         """([g, u, B, c] complex, alpha_R, alpha_G, beta) of the states s (K, B, S)."""
-        o = self.net(s)
+        return self._channels(self.net(s))
+
+    def _channels(self, o: Tensor) -> tuple[list[Tensor], Tensor, Tensor, Tensor]:
         n = self.n_complex
         z = torch.complex(o[..., :n], o[..., n:2 * n])
         out, i = [], 0
@@ -378,14 +380,20 @@ class ChannelBeamHead(nn.Module):
     compiler generates no code for complex tensors) or in complex (`_terms_complex`, the baseline path).
     The same function to float rounding."""
 
-    def terms(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """(R^, G^, alpha_R, alpha_G, beta), each (K, B)."""
-        return self._terms_real(s, a) if self.real else self._terms_complex(s, a)
+    def state_features(self, s: Tensor) -> Tensor:
+        """The network's output at the states s (K, B, S) -> (K, B, 2 n_complex + 3): everything of the
+        head that depends on s alone (`forward`'s ``o``; ``HParams.joint_step`` shares it between losses)."""
+        return self.net(s)
 
-    def _terms_complex(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    def terms(self, s: Tensor, a: Tensor, o: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """(R^, G^, alpha_R, alpha_G, beta), each (K, B); `o` the `state_features` of s, if computed already."""
+        o = self.net(s) if o is None else o
+        return self._terms_real(o, a) if self.real else self._terms_complex(o, a)
+
+    def _terms_complex(self, o: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         M, N, L = self.M, self.N, self.L
         mn = M * N
-        (g, u, B, c), alpha_r, alpha_g, beta = self.channels(s)
+        (g, u, B, c), alpha_r, alpha_g, beta = self._channels(o)
         W = torch.complex(a[..., :mn], a[..., mn:2 * mn]).reshape(a.shape[:-1] + (M, N))
         W = W / (W.abs().pow(2).sum((-2, -1), keepdim=True) + 1e-12).sqrt()
         th = math.pi * (a[..., 2 * mn:2 * mn + L] + 1.0)
@@ -400,7 +408,7 @@ class ChannelBeamHead(nn.Module):
         return R, G, alpha_r, alpha_g, beta
 
 
-    def _terms_real(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    def _terms_real(self, o: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """`_terms_complex` in real arithmetic and two matrix products per sample. A complex product
         X Y is [Re X | Im X] [[Re Y, Im Y], [-Im Y, Re Y]] = [Re XY | Im XY]; the row c^T (v B) rides
         along under the N rows of u (v B), with a zero row under g:
@@ -409,7 +417,6 @@ class ChannelBeamHead(nn.Module):
         """
         M, N, L = self.M, self.N, self.L
         mn = M * N
-        o = self.net(s)
         lead = o.shape[:-1]
         # One split of the network's output (its backward is one concatenation; a slice's backward writes
         # its gradient into a zero tensor of the whole output, one per slice): Re, then Im, of g, u, B, c.
@@ -439,8 +446,8 @@ class ChannelBeamHead(nn.Module):
         G = P[..., N, :].sum(-1)
         return R, G, alpha_r, alpha_g, beta[..., 0]
 
-    def forward(self, s: Tensor, a: Tensor) -> Tensor:
-        R, G, alpha_r, alpha_g, beta = self.terms(s, a)
+    def forward(self, s: Tensor, a: Tensor, o: Tensor | None = None) -> Tensor:
+        R, G, alpha_r, alpha_g, beta = self.terms(s, a, o)
         return alpha_r * R + alpha_g * 10.0 * torch.log10(G + 1e-6) + beta
 
 
@@ -468,17 +475,22 @@ class SplitCritic(nn.Module):
         self.beam_head = beam_head
         self.flight = BatchedMLP(K, [obs_dim + feats.flight_dim, hidden, hidden, 1], generators, dtype, layer_norm)
 
-    def parts(self, s: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
-        """(r^(s, a), C(s, a_flight)), each (K, B)."""
+    def state_features(self, s: Tensor) -> Tensor | None:
+        """What of the critic depends on the states s alone and is worth computing once for several
+        actions: the channel head's network output (`ChannelBeamHead.state_features`), else None."""
+        return self.beam.state_features(s) if self.beam_head == "channel" else None
+
+    def parts(self, s: Tensor, a: Tensor, feats: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """(r^(s, a), C(s, a_flight)), each (K, B); `feats` the `state_features` of s, if computed already."""
         if self.beam_head == "channel":
-            rb = self.beam(s, a)
+            rb = self.beam(s, a, feats)
         else:
             rb = self.beam(torch.cat([s, self.feats(a)], dim=-1)).squeeze(-1)
         c = self.flight(torch.cat([s, self.feats.flight(a)], dim=-1)).squeeze(-1)
         return rb, c
 
-    def forward(self, s: Tensor, a: Tensor) -> Tensor:
-        rb, c = self.parts(s, a)
+    def forward(self, s: Tensor, a: Tensor, feats: Tensor | None = None) -> Tensor:
+        rb, c = self.parts(s, a, feats)
         return rb + c
 
 

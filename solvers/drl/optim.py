@@ -20,7 +20,7 @@ from typing import Iterable, Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["BatchedAdam"]
+__all__ = ["BatchedAdam", "step_together"]
 
 _FUSED_DEVICES = ("cpu", "cuda")
 
@@ -110,3 +110,13 @@ class BatchedAdam:
             dst.copy_(src)
         self.lr = d["lr"].to(self.lr.device)
         self._set_groups()
+
+
+def step_together(loss: Tensor, grad: Tensor, *opts: BatchedAdam) -> None:
+    """One backward pass of `loss` (K,) with ``grad`` (d sum_k L_k / d L_k), then a step of every
+    optimiser: the joint step of losses whose parameters do not overlap (``HParams.joint_step``)."""
+    for opt in opts:
+        opt.zero_grad()
+    loss.backward(grad)
+    for opt in opts:
+        opt.step()

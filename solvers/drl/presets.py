@@ -1,9 +1,35 @@
-"""Named DRL methods as (hyperparameter, scenario, TrainSpec) overrides: a view of the method registry.
+"""Named DRL methods as (hyperparameter, scenario, TrainSpec) overrides.
 
-Every DRL method is one record in `solvers.api.REGISTRY` (its table of presets is there): its
-`Method.settings` are the HParams switches, `Method.scenario` the scenario overrides (comm-only's
-zeta) and `Method.extra` the TrainSpec fields (the hybrids' action_mode, gdmddpg-cond's conditioning).
-`preset(name)` reads them, so a method registered there (a test's toy preset too) is a preset here.
+`PRESETS` is the data: per method, ``{"hp": HParams switches, "scenario": scenario overrides,
+"spec": TrainSpec fields}``. The method table (`solvers.methods`) makes one registry record of each
+(`Method.settings`, `Method.scenario`, `Method.extra`, read back by `Method.preset`); this module reads
+nothing of the registry. `solvers.drl.spec.make_spec` looks a name up here unless its caller passes
+the preset (the DRL adapter passes the record's, so a method registered only in the registry trains
+too).
+
+The paper's Fig. 3/5 methods and the ones beyond it:
+
+| method         | agent    | actor     | noise perturbation | replay  | reward weights zeta | beam head |
+| -------------- | -------- | --------- | ------------------ | ------- | ------------------- | --------- |
+| ddpg           | GDMDDPG  | mlp       | on (as the paper)  | uniform | scenario's          | channel   |
+| sac            | SAC      | gaussian  | (entropy)          | uniform | scenario's          | channel   |
+| gdm-ddpg       | GDMDDPG  | diffusion | off                | uniform | scenario's          | channel   |
+| gdm-ddpg+np    | GDMDDPG  | diffusion | on                 | uniform | scenario's          | channel   |
+| gdmddpg        | GDMDDPG  | diffusion | on                 | rper    | scenario's          | channel   |
+| comm-only      | GDMDDPG  | diffusion | on                 | rper    | (1, 0, 0)           | channel   |
+| sens-only      | GDMDDPG  | diffusion | on                 | rper    | (0, 1, 0)           | channel   |
+| random         | none: uniform random actions (through the training loop)                               |
+| hybrid-sac     | SAC flies (speed, yaw) only; the per-slot solver sets W, theta (LoS knowledge)             |
+| hybrid-gdmddpg | GDMDDPG likewise (beyond the paper: the flight-only hybrid)                                 |
+| gdmddpg-cond   | GDMDDPG  | diffusion | on                 | rper    | drawn, an input (*) | channel   |
+
+(*) beyond the paper: weight-conditioned, one training for every zeta; each episode draws
+zeta ~ Dirichlet(hp.zeta_alpha) and the networks see it (`moisac.wrappers.ZetaConditionedVecEnv`).
+
+(choice) Every preset on an action with a beam (DDPG, SAC and every GDMDDPG variant) sets the split
+critic's beam head to the reward's own form on learned channels (HParams.beam_head,
+nets.ChannelBeamHead): measured to learn faster than the MLP head at the converge budget (docs/drl.md).
+The flight-only hybrids have no beam for it to score and keep HParams' MLP head.
 """
 
 from __future__ import annotations
@@ -12,22 +38,34 @@ from typing import Any
 
 __all__ = ["PRESETS", "preset"]
 
+_GDMDDPG = {"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "rper"}
+_CHANNEL = {"beam_head": "channel"}
+_FLIGHT = {"action_mode": "flight", "knowledge": "los"}
 
-def _drl() -> dict[str, Any]:
-    from solvers import api
 
-    return {n: m for n, m in api.REGISTRY.items() if m.trains and m.options is api.HP}
+def _p(hp: dict[str, Any], scenario: dict[str, Any] | None = None, spec: dict[str, Any] | None = None):
+    return {"hp": hp, "scenario": scenario or {}, "spec": spec or {}}
+
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "ddpg": _p({"algo": "gdmddpg", "actor": "mlp", "exploration_noise": True, "replay": "uniform", **_CHANNEL}),
+    "sac": _p({"algo": "sac", "replay": "uniform", **_CHANNEL}),
+    "gdm-ddpg": _p({"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": False, "replay": "uniform",
+                    **_CHANNEL}),
+    "gdm-ddpg+np": _p({"algo": "gdmddpg", "actor": "diffusion", "exploration_noise": True, "replay": "uniform",
+                       **_CHANNEL}),
+    "gdmddpg": _p({**_GDMDDPG, **_CHANNEL}),
+    "comm-only": _p({**_GDMDDPG, **_CHANNEL}, scenario={"reward.zeta": [1.0, 0.0, 0.0]}),
+    "sens-only": _p({**_GDMDDPG, **_CHANNEL}, scenario={"reward.zeta": [0.0, 1.0, 0.0]}),
+    "random": _p({}),
+    "hybrid-sac": _p({"algo": "sac", "replay": "uniform"}, spec=_FLIGHT),
+    "hybrid-gdmddpg": _p(dict(_GDMDDPG), spec=_FLIGHT),
+    "gdmddpg-cond": _p({**_GDMDDPG, **_CHANNEL}, spec={"conditioning": "zeta"}),
+}
 
 
 def preset(name: str) -> dict[str, dict[str, Any]]:
-    """{"hp": {...}, "scenario": {...}, "spec": {...}} of a named method; KeyError lists the names."""
-    drl = _drl()
-    if name not in drl:
-        raise KeyError(f"unknown method {name!r}: expected one of {sorted(drl)}")
-    return drl[name].preset()
-
-
-def __getattr__(name: str) -> Any:
-    if name == "PRESETS":  # {name: preset}, as registered now
-        return {n: m.preset() for n, m in _drl().items()}
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    """{"hp": {...}, "scenario": {...}, "spec": {...}} of a named method (copies); KeyError lists the names."""
+    if name not in PRESETS:
+        raise KeyError(f"unknown method {name!r}: expected one of {sorted(PRESETS)}")
+    return {k: dict(v) for k, v in PRESETS[name].items()}

@@ -29,7 +29,7 @@ Sampling Mechanism"):
   ``c_i = (1 / (F_u P_i))**beta2`` normalised by the batch maximum.
 
 On the ``n`` in the weights: the paper's Eq. (46) writes ``1/B_max``; standard PER uses the number of
-candidates N, and MODEL.md pins ``n = F_u`` (the window) for RPER. After the division by the batch
+candidates N, and docs/model.md pins ``n = F_u`` (the window) for RPER. After the division by the batch
 maximum the constant cancels, ``c_i / max_j c_j = (min_j P_j / P_i)**beta2``, so B_max, the stored
 size and F_u all give the same normalised weights; we use the number of candidates (stored size for
 PER, F_u for RPER) so that the un-normalised formula is the textbook one.

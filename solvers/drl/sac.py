@@ -8,7 +8,8 @@ Per update (all agents at once):
     L_alpha  = -mean_b log_alpha (log pi(a~|s) + target_entropy)
 
 `update` reads as those lines: `_critic_loss`, the critics' Adam step, `_actor_loss`, the actor's, the
-temperature's, the soft update. With ``compiled`` (``HParams.update``) the two losses run as
+temperature's, the soft update (with ``hp.joint_step``: both losses from the same parameters in
+`_joint_loss`, one backward pass, the three steps, the soft update). With ``compiled`` (``HParams.update``) the two losses run as
 `torch.compile` graphs and the actor's loss reads the critics through frozen views.
 """
 
@@ -22,7 +23,7 @@ from torch import Tensor
 
 from .common import Compiled, HParams, SoftUpdate, make_generators, randn, td_target
 from .nets import GaussianActor, frozen_view, make_critic, use_real_arithmetic
-from .optim import BatchedAdam
+from .optim import BatchedAdam, step_together
 
 __all__ = ["SAC"]
 
@@ -58,9 +59,11 @@ class SAC:
         self._q_pi = (self.q1, self.q2)  # what the actor's loss reads: the critics, or frozen views of them
         if self.compiled:
             use_real_arithmetic(self.q1, self.q2, self.q1_t, self.q2_t)
+        if self.compiled or hp.joint_step:  # (the joint step's one backward: no critic gradient from L_pi)
             self._q_pi = (frozen_view(self.q1), frozen_view(self.q2))
         self._closs = Compiled(self._critic_loss, self.compiled, "SAC's critic loss")
         self._aloss = Compiled(self._actor_loss, self.compiled, "SAC's actor loss")
+        self._jloss = Compiled(self._joint_loss, self.compiled, "SAC's joint loss")
         self._act = Compiled(self._act_core, self.compiled, "SAC's policy")
         self.n_updates = 0  # gradient steps taken (hp.policy_delay)
         self._last_actor_loss = torch.zeros(self.K, dtype=dtype, device=self.device)
@@ -85,6 +88,17 @@ class SAC:
         gamma = self.hp.gamma if batch.discount is None else batch.discount  # gamma^m for n-step batches
         alpha = self.log_alpha.detach().exp()[:, None]
         xi_t, xi_pi = self._xi(B), self._xi(B)  # the target's draw, then the actor's
+        if self.hp.joint_step and (self.n_updates + 1) % self.hp.policy_delay == 0:
+            # hp.joint_step: the critics' and the actor's losses from the same parameters, one backward
+            critic_loss, td, actor_loss, logp = self._jloss(s, batch.act, batch.rew, batch.rew_beam, batch.next_obs,
+                                                            batch.done, batch.weights, gamma, xi_t, xi_pi, alpha)
+            step_together(critic_loss + actor_loss, self._ones, self.critic_opt, self.actor_opt)
+            self.n_updates += 1
+            self._alpha_step(logp)
+            self._last_actor_loss = actor_loss.detach()
+            self.soft_update(self.hp.tau)
+            return {"critic_loss": critic_loss.detach(), "actor_loss": self._last_actor_loss, "td": td,
+                    "alpha": alpha[:, 0]}
         critic_loss, td = self._closs(s, batch.act, batch.rew, batch.rew_beam, batch.next_obs, batch.done,
                                       batch.weights, gamma, xi_t, alpha)
         self.critic_opt.zero_grad()
@@ -98,25 +112,39 @@ class SAC:
             actor_loss.backward(self._ones, inputs=self.actor_opt.params)
             self.actor_opt.step()
 
-            # L_alpha = -mean_b log_alpha (log pi + target_entropy) is linear in log_alpha: its gradient,
-            # -mean_b (log pi + target_entropy), is set directly (what backward() would give, to rounding).
-            self.alpha_opt.zero_grad()
-            self.log_alpha.grad = -(logp.detach() + self.target_entropy).mean(-1)
-            self.alpha_opt.step()
+            self._alpha_step(logp)
             self._last_actor_loss = actor_loss.detach()
 
         self.soft_update(self.hp.tau)  # q1_t and q2_t
         return {"critic_loss": critic_loss.detach(), "actor_loss": self._last_actor_loss, "td": td,
                 "alpha": alpha[:, 0]}
 
-    def _critic_loss(self, s, a, r, r_beam, s2, d, w, gamma, xi_t, alpha) -> tuple[Tensor, Tensor]:
-        """(L_Q (K,), the mean |TD error| of the two critics (K, B), for the PER priorities)."""
+    def _alpha_step(self, logp: Tensor) -> None:
+        """The temperature's Adam step. L_alpha = -mean_b log_alpha (log pi + target_entropy) is linear in
+        log_alpha: its gradient, -mean_b (log pi + target_entropy), is set directly (what backward() would
+        give, to rounding)."""
+        self.alpha_opt.zero_grad()
+        self.log_alpha.grad = -(logp.detach() + self.target_entropy).mean(-1)
+        self.alpha_opt.step()
+
+    def _joint_loss(self, s, a, r, r_beam, s2, d, w, gamma, xi_t, xi_pi, alpha):
+        """(L_Q, |TD error|, L_pi, log pi) of ``hp.joint_step`` from the same parameters; each critic's
+        state features at s serve both losses (detached in L_pi)."""
+        f1, f2 = (self.q1.state_features(s), self.q2.state_features(s)) if self.split else (None, None)
+        critic_loss, td = self._critic_loss(s, a, r, r_beam, s2, d, w, gamma, xi_t, alpha, (f1, f2))
+        detached = None if f1 is None else (f1.detach(), f2.detach())
+        actor_loss, logp = self._actor_loss(s, xi_pi, alpha, detached)
+        return critic_loss, td, actor_loss, logp
+
+    def _critic_loss(self, s, a, r, r_beam, s2, d, w, gamma, xi_t, alpha, feats=(None, None)) -> tuple[Tensor, Tensor]:
+        """(L_Q (K,), the mean |TD error| of the two critics (K, B), for the PER priorities). `feats`:
+        the critics' `state_features` of s, if computed already (`_joint_loss`)."""
         with torch.no_grad():
             a2, logp2 = self.actor(s2, xi_t)
             q_next = torch.minimum(self.q1_t(s2, a2), self.q2_t(s2, a2)) - alpha * logp2
         if self.split:  # nets.SplitCritic: the beam head regresses on r_beam, the flight head does TD
             y = td_target(r - r_beam, gamma, d, q_next)
-            (rb1, c1), (rb2, c2) = self.q1.parts(s, a), self.q2.parts(s, a)
+            (rb1, c1), (rb2, c2) = self.q1.parts(s, a, feats[0]), self.q2.parts(s, a, feats[1])
             td1, td2 = rb1 + c1 - (y + r_beam), rb2 + c2 - (y + r_beam)
             critic_loss = ((w * ((rb1 - r_beam).pow(2) + (c1 - y).pow(2))).mean(-1)
                            + (w * ((rb2 - r_beam).pow(2) + (c2 - y).pow(2))).mean(-1))
@@ -126,11 +154,15 @@ class SAC:
             critic_loss = (w * td1.pow(2)).mean(-1) + (w * td2.pow(2)).mean(-1)
         return critic_loss, 0.5 * (td1.detach().abs() + td2.detach().abs())
 
-    def _actor_loss(self, s, xi_pi, alpha) -> tuple[Tensor, Tensor]:
-        """(L_pi (K,), log pi (K, B) of the reparameterised actions)."""
+    def _actor_loss(self, s, xi_pi, alpha, feats=None) -> tuple[Tensor, Tensor]:
+        """(L_pi (K,), log pi (K, B) of the reparameterised actions); `feats` the critics' state features
+        of s, if computed already."""
         a_pi, logp = self.actor(s, xi_pi)
         q1, q2 = self._q_pi
-        q_pi = torch.minimum(q1(s, a_pi), q2(s, a_pi))
+        if feats is None:
+            q_pi = torch.minimum(q1(s, a_pi), q2(s, a_pi))
+        else:
+            q_pi = torch.minimum(q1(s, a_pi, feats[0]), q2(s, a_pi, feats[1]))
         return (alpha * logp - q_pi).mean(-1), logp
 
     def state_dict(self) -> dict:

@@ -1,5 +1,5 @@
-"""A training job: `TrainSpec` (everything that determines its numbers), `make_spec` (a named method,
-`solvers.drl.presets`, plus overrides) and `make_env` (the batched environment its K agents act in)."""
+"""A training job: `TrainSpec` (everything that determines its numbers), `make_spec` (a preset,
+`solvers.drl.presets` or the caller's, plus overrides) and `make_env` (the batched environment its K agents act in)."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ import json
 import numbers
 import re
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 from moisac.scenario import ConfigError, Scenario
 from moisac.vec import BatchedIRSISACEnv
 
 from .common import KEYLESS_HP, HParams
-from .presets import preset
+from . import presets
 
 __all__ = ["TrainSpec", "make_spec", "make_env", "CONDITIONING", "check_device", "MAX_SEED"]
 
@@ -77,13 +77,13 @@ class TrainSpec:
     checkpoint_every: int = 10
     device: str = "cpu"
     dtype: str = "float32"
-    # "full": the agent sets every action entry (the paper). "flight": the hybrid of issue 4, where the
+    # "full": the agent sets every action entry (the paper). "flight": the flight-only hybrid, where the
     # agent only flies (speed, yaw) and the per-slot solver sets W and theta with `knowledge` of the channel.
     action_mode: str = "full"
     knowledge: str = "los"
-    # "none": the paper (one agent per weight). "zeta": weight-conditioned (solvers.drl.conditioned, beyond the
-    # paper): each training episode draws zeta ~ Dirichlet(hp.zeta_alpha); the networks see zeta, so one agent
-    # answers for every weight (`evaluate_weights`).
+    # "none": the paper (one agent per weight). "zeta": weight-conditioned (beyond the paper,
+    # moisac.wrappers.ZetaConditionedVecEnv): each training episode draws zeta ~ Dirichlet(hp.zeta_alpha);
+    # the networks see zeta, so one agent answers for every weight (`evaluate_weights`).
     conditioning: str = "none"
 
     def __post_init__(self):
@@ -157,16 +157,21 @@ class TrainSpec:
             d["hp"].pop(name)
         if self.hp.policy_delay == 1:  # added later: runs without it keep their keys
             d["hp"].pop("policy_delay")
+        if not self.hp.joint_step:  # the same
+            d["hp"].pop("joint_step")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def make_spec(method: str, episodes: int, seeds: Sequence[int], scenario: Scenario | None = None,
               scenario_overrides: dict | None = None, hp_overrides: dict | None = None,
-              scenarios: Sequence[Scenario] | None = None, **kw) -> TrainSpec:
-    """A spec from a preset name plus overrides: K = len(seeds) agents (or one per scenario given)."""
+              scenarios: Sequence[Scenario] | None = None, preset: Mapping[str, Mapping] | None = None,
+              **kw) -> TrainSpec:
+    """A spec from a preset plus overrides: K = len(seeds) agents (or one per scenario given). `preset`
+    ({"hp", "scenario", "spec"} overrides) is the caller's (the DRL adapter passes the method's record),
+    else the named one of `solvers.drl.presets`."""
     episodes = _int("episodes", episodes, 1)
     seeds = [_int(f"seeds[{k}]", s, 0, MAX_SEED) for k, s in enumerate(seeds)]
-    p = preset(method)
+    p = {"hp": {}, "scenario": {}, "spec": {}, **preset} if preset is not None else presets.preset(method)
     hp = HParams().with_overrides({**p["hp"], **(hp_overrides or {})})
     kw = {**p["spec"], **kw}
     if scenarios is None:
@@ -192,7 +197,7 @@ def make_env(spec: TrainSpec, scenarios: Sequence[Scenario] | None = None, mode:
         return FlightOnlyVecEnv(scs, knowledge=spec.knowledge)
     env = BatchedIRSISACEnv(scs)
     if spec.conditioning == "zeta":
-        from .conditioned import ZetaConditionedVecEnv
+        from moisac.wrappers import ZetaConditionedVecEnv
 
         return ZetaConditionedVecEnv(env, mode=mode, alpha=spec.hp.zeta_alpha)
     return env

@@ -10,8 +10,9 @@ always) the actions come from `RandomAgent`.
 A run resumes from its checkpoint when the spec matches, so a killed job loses at most
 ``checkpoint_every`` episodes and ends with exactly the numbers and files of an uninterrupted one
 (a save writes the CSVs first and the checkpoint last; a start rewrites the CSVs from the checkpoint:
-`solvers.drl.checkpoint`). The rows `train` returns are the checkpoint's, equal to eval.csv and
-episodes.csv once it returns: read the eval curve from them.
+`solvers.drl.checkpoint`). Ctrl-C finishes the episode it is in, saves there and raises `Interrupted`
+(a KeyboardInterrupt naming the episode); a second Ctrl-C stops at once. The rows `train` returns are
+the checkpoint's, equal to eval.csv and episodes.csv once it returns: read the eval curve from them.
 
 The pieces: `solvers.drl.spec` (the job and its environment), `solvers.drl.agent` (what an agent
 offers the loop), `solvers.drl.evaluation`, `solvers.drl.checkpoint` (the run directory's files).
@@ -33,11 +34,12 @@ from .agent import RandomAgent, make_agent
 from .checkpoint import CheckpointError, RunDir, RunState, load_agent, write_csv
 from .common import make_generators, resolve_dtype
 from .evaluation import EpisodeStats, eval_gens, evaluate, evaluate_weights, mean_rows, rollout, to_torch
+from .interrupt import Interrupted, deferred_interrupt
 from .replay import ReplayBuffer, ReplayConfig
 from .spec import CONDITIONING, TrainSpec, make_env, make_spec
 
 __all__ = ["TrainSpec", "train", "make_spec", "make_env", "load_agent", "rollout", "evaluate", "evaluate_weights",
-           "TrainingDiverged", "CheckpointError", "CONDITIONING"]
+           "TrainingDiverged", "Interrupted", "CheckpointError", "CONDITIONING"]
 
 EPISODE_FIELDS = list(conventions.EPISODE_FIELDS)  # the columns of episodes.csv
 EVAL_FIELDS = list(conventions.EVAL_FIELDS)  # the columns of eval.csv
@@ -68,8 +70,9 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
     if on_episode is not None:
         callbacks.append(lambda state: on_episode(state.episode))
     T = spec.scenarios[0].horizon.slots
-    with tqdm(total=spec.episodes, initial=run.episode, desc=f"{spec.method} x{spec.K}", unit="ep",
-              disable=not progress, leave=False) as bar:
+    with deferred_interrupt() as stop, tqdm(total=spec.episodes, initial=run.episode, unit="ep",
+                                             desc=f"{spec.method} x{spec.K}", disable=not progress,
+                                             leave=False) as bar:
         for ep in range(run.episode, spec.episodes):
             if ep > 0:  # the first episode starts from the seeded reset of `_start`
                 run.obs, _ = run.env.reset()
@@ -84,6 +87,10 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
             bar.update(1)
             for callback in callbacks:
                 callback(run)
+            if stop and run.episode < spec.episodes:  # Ctrl-C: save here (unless just saved), then stop
+                if run.episode % spec.checkpoint_every:
+                    run_dir.save(run)
+                raise Interrupted(run.episode, run_dir.out)
     return {"episodes": run.episodes, "eval": run.eval, "out": str(run_dir.out)}
 
 

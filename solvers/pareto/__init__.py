@@ -1,4 +1,4 @@
-"""Multi-objective analysis of the (rate, gain_db, energy) objective vectors (issue 6).
+"""Multi-objective analysis of the (rate, gain_db, energy) objective vectors (beyond the paper).
 
 See `solvers.pareto.indicators` for the conventions (orientation, shared normalisation, reference point)
 and `solvers.pareto.reference` for the NSGA-II/III reference front (imported on first use: it pulls in

@@ -195,7 +195,7 @@ def best_for_weight(F, zeta, norm: Normalisation = DEFAULT_NORM) -> int:
 def front_table(df: pd.DataFrame, by: str = "method", norm: Normalisation = DEFAULT_NORM,
                 ref: Sequence[float] | None = None, n_partitions: int = 4) -> pd.DataFrame:
     """Per group of ``by`` (default: method) of a run-level DataFrame with columns rate, gain_db,
-    energy (the shape of ``moisac.results.load``; one point per run, rows with a NaN metric dropped):
+    energy (the shape of ``moisac.runner.results.load``; one point per run, rows with a NaN metric dropped):
     n_points, n_nondominated (within the group), hypervolume and expected utility over
     ``weights(n_partitions)`` (default 4, 15 weights), all in the shared normalisation."""
     missing = [c for c in (by, *OBJECTIVES) if c not in df.columns]

@@ -1,4 +1,4 @@
-"""An independent reference front: NSGA-II/III over a 5-parameter episode policy (issue 6, item 3).
+"""An independent reference front: NSGA-II/III over a 5-parameter episode policy (beyond the paper).
 
 The problem
 -----------
