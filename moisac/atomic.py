@@ -19,6 +19,7 @@ through it.
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import signal
@@ -137,7 +138,10 @@ def atomic_write(path: str | Path, data: bytes | Callable[[BinaryIO], object]) -
     tmp: str | None = None
     rec: _Recording | None = None
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError) as e:  # mkdir says "File exists" for a file above
+            raise StorageError(path, _not_a_directory(path.parent) or e) from None
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{path.name}.{os.getpid()}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
             rec = _Recording(f)
@@ -172,6 +176,17 @@ def atomic_write(path: str | Path, data: bytes | Callable[[BinaryIO], object]) -
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write(path, text.encode())
+
+
+def _not_a_directory(folder: str | Path) -> NotADirectoryError | None:
+    """Why `folder` cannot be made: the nearest existing path at or above it when that is not a
+    directory (a regular file), as a NotADirectoryError naming it; None when it is a directory."""
+    for p in (Path(folder), *Path(folder).parents):
+        if p.exists() or p.is_symlink():
+            if p.is_dir():
+                return None
+            return NotADirectoryError(errno.ENOTDIR, f"{p} is not a directory", str(p))
+    return None
 
 
 # -- orphans ------------------------------------------------------------------------------------------

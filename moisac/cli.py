@@ -104,6 +104,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ConfigError("--episodes", args.episodes, "an integer >= 1")
     device = api.check_device(args.device, "--device")
     sc = Scenario().with_overrides({**m.scenario, **parse_overrides(args.set or [])})
+    _preflight(args, sc, parse_overrides(args.hp or []))
     seeds = tuple(range(args.seed, args.seed + args.seeds))
     job = api.Job(args.algo, (sc,) * len(seeds), seeds, episodes=args.episodes, hp=parse_overrides(args.hp or []),
                   eval_episodes=args.eval_episodes, eval_every=args.eval_every, device=device,
@@ -117,7 +118,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     try:
         res = api.run(job, args.out, progress=not args.quiet)
     except api.CheckpointError as e:
-        print(f"moisac: error: {e}", file=sys.stderr)
+        print(f"moisac: error: {' '.join(str(e).split())}", file=sys.stderr)  # one line, always
         return 2
     except api.TrainingDiverged as e:
         print(f"moisac: training stopped: {e}", file=sys.stderr)
@@ -163,6 +164,22 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     return 0
 
 
+def _preflight(args: argparse.Namespace, sc: Scenario, hp: dict[str, Any]) -> None:
+    """The pre-flight budget of `moisac train` (`moisac.budget`): before anything is built or written,
+    the run's memory is estimated from its inputs and refused (ConfigError naming the input that drives
+    it) when over --max-memory or this machine's memory."""
+    from solvers import api
+
+    from . import budget
+
+    limit = budget.parse_size(args.max_memory) if args.max_memory is not None else None
+    est = api.memory_estimate(args.algo, sc, args.seeds, max(args.episodes, 1), hp,
+                              names={"K": "--seeds", "episodes": "--episodes"}, set_hp=list(hp),
+                              set_scenario=parse_overrides(args.set or []), eval_episodes=args.eval_episodes,
+                              dtype=args.dtype)
+    budget.check(est, limit)
+
+
 def _check_counts(args: argparse.Namespace) -> None:
     """The flags of `moisac train` every method shares, checked before anything is written."""
     for flag, v, low in (("--seeds", args.seeds, 1), ("--seed", args.seed, 0), ("--eval-episodes", args.eval_episodes, 1),
@@ -186,6 +203,7 @@ def _run_baseline(args: argparse.Namespace) -> int:
     sc = Scenario().with_overrides({**m.scenario, **parse_overrides(args.set or [])})
     if args.hp:
         raise ConfigError("--hp", args.hp, f"no hyperparameters: {args.algo} does not learn")
+    _preflight(args, sc, {})
     seeds = tuple(range(args.seed, args.seed + args.seeds))
     # the method's options at their defaults (its own settings and the run's: an NSGA search's knowledge)
     hp = (m.options.resolve({**m.settings, **{k: getattr(args, k) for k in m.options.from_run}})
@@ -372,6 +390,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--checkpoint-every", type=int, default=10, metavar="N",
                    help="episodes between checkpoints (10)")
     t.add_argument("--no-resume", action="store_true", help="start afresh even if --out holds a checkpoint")
+    t.add_argument("--max-memory", default=None, metavar="SIZE",
+                   help="refuse a run estimated to need more memory than SIZE (16GiB, 512MB; default 80%% of "
+                        "this machine's)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(parser=t)
     t.set_defaults(func=_cmd_train)

@@ -358,19 +358,21 @@ class Scenario:
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> "Scenario":
         """A new scenario with the given (nested or dotted) fields replaced."""
+        from .names import UnknownName  # names imports this module
+
         flat = _flatten(overrides)
         sections: dict[str, dict[str, Any]] = {}
         for key, value in flat.items():
             parts = key.split(".")
-            if parts[0] not in _SECTIONS:
-                raise ConfigError(key, value, f"a field of one of the sections {sorted(_SECTIONS)}")
+            if parts[0] not in _SECTIONS:  # the key is what is wrong, not its value: name it as unknown
+                raise UnknownName(key, key, Scenario.field_names(), "scenario field")
             sec_cls = _SECTIONS[parts[0]]
             if len(parts) != 2:
                 raise ConfigError(key, value, f"a field '{parts[0]}.<name>' with <name> one of "
                                               f"{[f.name for f in dataclasses.fields(sec_cls)]}")
             hints = typing.get_type_hints(sec_cls)
             if parts[1] not in hints:
-                raise ConfigError(key, value, f"one of the fields of '{parts[0]}': {sorted(hints)}")
+                raise UnknownName(key, key, [f"{parts[0]}.{f}" for f in sorted(hints)], "scenario field")
             sections.setdefault(parts[0], {})[parts[1]] = _coerce(key, value, hints[parts[1]])
         kwargs = {name: dataclasses.replace(getattr(self, name), **vals) for name, vals in sections.items()}
         return dataclasses.replace(self, **kwargs)

@@ -76,6 +76,17 @@ FIELDS = ["uav.altitude=-5", "uav.v_max=0", "bs.antennas=0", "irs.lx=0", "horizo
           "users.walk_speed=-1", "reward.zeta=[1,1]", "reward.penalty=-1", "users.placement=foo", "bs.power_dbm=-100",
           "horizon.slots=3.5"]
 ROWS += [(["demo", "--set", s], s.split("=")[0]) for s in FIELDS]
+# misleading messages (issue 38): the message says what is wrong (a file where a folder must be, a key that
+# is unknown), not "File exists" or the value
+ROWS += [
+    (["study", "table", "{study}", "--cache", "{cache}", "--csv", "{file}/t.csv"], "{file} is not a directory"),
+    (["study", "table", "{study}", "--cache", "{cache}", "--csv", "{file}/sub/t.csv"], "{file} is not a directory"),
+    (["diagnose", "{run}", "--episodes", "1", "--json", "{file}/d.json"], "{file} is not a directory"),
+    (["demo", "--set", "bs.nosuch=1"], "unknown scenario field 'bs.nosuch'"),
+    ([*DDPG, "--set", "bs.nosuch=1"], "unknown scenario field 'bs.nosuch'"),
+    ([*DDPG, "--set", "bs.powr_dbm=30"], "did you mean bs.power_dbm?"),
+    (["demo", "--set", "bss.antennas=4"], "did you mean bs.antennas?"),
+]
 
 
 @pytest.fixture(scope="module")
@@ -108,3 +119,47 @@ def test_bad_input_exits_2_naming_it_and_changes_nothing(argv, name, ws, capsys)
     assert "Traceback" not in err + out
     assert len(err.strip().splitlines()) == 1, err
     assert digest(ws["root"]) == before
+
+
+# misleading messages (issue 38), the ones that need their own set-up
+def refused(argv: list[str], root: Path, capsys) -> str:
+    """The one stderr line of `moisac argv` under the house rule (exit 2, no traceback, `root` unchanged)."""
+    before = digest(root)
+    code = main(argv)
+    out, err = capsys.readouterr()
+    assert code == 2, (out, err)
+    assert err.startswith("moisac: error: ") and "Traceback" not in err + out, err
+    assert len(err.strip().splitlines()) == 1, err
+    assert digest(root) == before
+    return err
+
+
+def test_jobs_names_only_the_flags_given(ws, capsys):
+    run = ["study", "run", ws["study"], "--cache", ws["cache"], "--jobs", "nosuch"]
+    err = refused(run, ws["root"], capsys).replace(ws["study"], "FILE")
+    assert "--jobs" in err and "FILE [quick] (`study run --dry-run` with the same flags lists them)" in err, err
+    assert "max_agents" not in err and "--workers" not in err and "--max-agents" not in err, err
+    err = refused([*run, "--max-agents", "3", "--workers", "2"], ws["root"], capsys)
+    assert "--max-agents 3" in err and "--workers 2" in err and "max_agents 0" not in err, err
+
+
+def test_a_study_file_with_a_utf8_bom_is_refused_naming_the_bom(ws, tmp_path, capsys):
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + textwrap.dedent(STUDY).encode())
+    for verb in ("run", "status"):
+        err = refused(["study", verb, str(bom), "--cache", str(tmp_path / "cache")], tmp_path, capsys)
+        assert str(bom) in err and "UTF-8 byte-order mark" in err and "Invalid statement" not in err, err
+    assert not (tmp_path / "cache").exists()
+
+
+def test_a_corrupt_checkpoint_suggests_no_resume(ws, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(ws["run"], run)
+    # two episodes: the run is long enough to learn, so no warning line comes before the error
+    argv = [*TRAIN, "--episodes", "2", "--out", str(run)]
+    for garbage in (b"garbage\n", (run / "checkpoint.pt").read_bytes()[:64]):  # foreign, truncated
+        (run / "checkpoint.pt").write_bytes(garbage)
+        err = refused(argv, tmp_path, capsys)
+        assert f"{run / 'checkpoint.pt'}: cannot be read" in err and "--no-resume" in err, err

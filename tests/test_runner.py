@@ -656,7 +656,8 @@ def test_run_max_agents_recuts_the_jobs_and_keeps_the_run_keys(tmp_path, capsys)
     assert one not in {jp.key for jp in whole}
     # the job key of a K = 1 job is only known with the same --max-agents
     assert main(["study", "run", str(f), "--cache", str(cache), "--jobs", one, "--quiet"]) == 2
-    assert "max_agents 0" in capsys.readouterr().err
+    err = capsys.readouterr().err  # naming only what was set: no "max_agents 0" (issue 38)
+    assert "--jobs" in err and "max_agents 0" not in err and "] (`study run --dry-run` with the same flags" in err
     assert main(["study", "run", str(f), "--cache", str(cache), "--jobs", one, "--max-agents", "1", "--quiet"]) == 0
     capsys.readouterr()
     assert len(plan_study(spec, cache).done) == 1

@@ -77,8 +77,8 @@ def test_bad_values_raise_config_error_naming_the_field(overrides, field):
     assert e.value.field == field
     assert field in str(e.value)
     bad_value = next(iter(overrides.values()))
-    if not isinstance(bad_value, dict):
-        assert repr(bad_value)[:3] in str(e.value) or "got" in str(e.value)
+    if not isinstance(bad_value, dict):  # the value is named, unless the key is what is wrong (issue 38)
+        assert repr(bad_value)[:3] in str(e.value) or "got" in str(e.value) or "unknown scenario field" in str(e.value)
 
 
 def test_config_error_with_source_names_the_file():

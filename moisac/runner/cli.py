@@ -32,6 +32,8 @@ The cache of study <name> is DIR/<name> (--cache DIR, default results), the fold
 _FILE = "a study file (.toml), or the name of one in studies/ (fig6_power)"
 _STALE = ("also use results of an older code version for runs not done under the current one (the solver "
           "or physics code changed since); they are marked stale")
+_PARTIAL = ("go on when a method has fewer seeds than the study asks for (runs missing, broken or stale; else "
+            "exit 2): use the runs there are, with a warning")
 
 
 def _common(p: argparse.ArgumentParser, cache: bool = True) -> None:
@@ -161,6 +163,7 @@ def add_parsers(sub) -> None:
     _common(pl)
     pl.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
     pl.add_argument("--stale", action="store_true", help=_STALE)
+    pl.add_argument("--allow-partial", action="store_true", help=_PARTIAL)
     pl.set_defaults(func=_cmd_plot)
     tb = ss.add_parser("table", help="mean and 95%% CI over seeds, optionally as CSV",  # help: %-formatted
                        description="Print the mean and Student-t 95% CI over seeds per method and sweep point.")
@@ -173,6 +176,7 @@ def add_parsers(sub) -> None:
                          "(every run.eval_every episodes), mean and 95%% CI over seeds per method, sweep point and "
                          "episode, with the training slots (episode x T) beside them")
     tb.add_argument("--stale", action="store_true", help=_STALE)
+    tb.add_argument("--allow-partial", action="store_true", help=_PARTIAL)
     tb.set_defaults(func=_cmd_table)
 
     rp = sub.add_parser("reproduce", help="run and plot every study in studies/ (the paper's figures)",
@@ -309,9 +313,17 @@ def _only_jobs(spec, args) -> frozenset[str] | None:
     unknown = sorted(keys - set(pending))
     if not keys or unknown:
         listed = ", ".join(pending) if pending else "none: every run is done"
+        # how the jobs were cut, naming only what the user set (a flag given, a profile's run.max_agents)
+        cut = [f"--methods {args.methods}"] if args.methods is not None else []
+        cut += [f"--workers {args.workers}"] if args.workers != 1 else []
+        if args.max_agents is not None:
+            cut.append(f"--max-agents {args.max_agents}")
+        elif spec.run["max_agents"]:
+            cut.append(f"the profile's run.max_agents = {spec.run['max_agents']}")
+        cut_by = f" with {' and '.join(cut)}" if cut else ""
         raise ConfigError("--jobs", args.jobs,
-                          f"keys of the jobs still to compute in {spec.path} [{spec.profile}] with --workers "
-                          f"{args.workers} and max_agents {spec.run['max_agents']} (`study run --dry-run` lists them): {listed}")
+                          f"keys of the jobs still to compute in {spec.path} [{spec.profile}]{cut_by} "
+                          f"(`study run --dry-run` with the same flags lists them): {listed}")
     return keys
 
 
@@ -381,8 +393,8 @@ def _cmd_status(args) -> int:
     print(f"{spec.name} [{spec.profile}]: {len(p.done)}/{len(p.unique)} distinct runs done; cache {p.cache.root}")
     for m in spec.methods:
         print(f"  {m:<16} {done[m]:>4}/{total[m]:<4}")
-    for path in p.cache.broken.values():
-        print(f"moisac: warning: {path}: a done run whose result does not parse (`moisac study run` computes it "
+    for b in p.cache.broken.values():
+        print(f"moisac: warning: {b.path} {b.why}: a done run that is not intact (`moisac study run` computes it "
               "again)", file=sys.stderr)
     started = p.cache.started_jobs()
     if started:
@@ -392,6 +404,44 @@ def _cmd_status(args) -> int:
                f"{ck} resume from their checkpoints, the others start over")
         print(f"  {len(started)} job(s) started and not finished ({how})")
     return 0
+
+
+def _refuse_partial(args, spec, p, have: set[str]) -> bool:
+    """True, after one line ``moisac: error: ...``, if a method of the study has fewer seeds at some sweep
+    point than the study asks for among the run keys `have` (those with a result to show) and
+    --allow-partial is not given (`study table`, `study plot`)."""
+    if args.allow_partial:
+        return False
+    seeds: dict[str, dict[tuple, set[int]]] = {}
+    for r in p.runs:
+        got = seeds.setdefault(r.method, {}).setdefault(r.point, set())
+        if r.key in have:
+            got.add(r.seed)
+    n = len(spec.seeds)
+    short = []  # (method, its sweep point with the fewest seeds, how many)
+    for m, pts in seeds.items():
+        pt, got = min(pts.items(), key=lambda i: len(i[1]))
+        if len(got) < n:
+            short.append((m, pt, len(got)))
+    if not short:
+        return False
+    m, pt, k = short[0]
+    at = f" at {', '.join(f'{a}={v}' for a, v in pt)}" if pt else ""
+    more = f" (and {len(short) - 1} more method(s))" if len(short) > 1 else ""
+    missing = [r for r in p.unique if r.key not in have]
+    broken = sum(r.key in p.cache.broken for r in missing)
+    why = f"{len(missing)} of {len(p.unique)} runs missing" + (f", {broken} of them broken" if broken else "")
+    if not args.stale:
+        from .study import stale_index
+
+        idx = stale_index(p.cache)
+        old = sum(r.base_key in idx for r in missing)
+        why += f", {old} of them computed by an older code version (--stale uses them)" if old else ""
+    print(f"moisac: error: {spec.path} [profile {spec.profile}]: method {m} has {k} of the study's {n} seeds{at}"
+          f"{more} ({why}): run `moisac study run {args.file} --profile {spec.profile}"
+          f"{f' --cache {args.cache}' if args.cache else ''}`, or pass --allow-partial to use the runs there are",
+          file=sys.stderr)
+    return True
 
 
 def _cmd_plot(args) -> int:
@@ -409,6 +459,9 @@ def _cmd_plot(args) -> int:
         print(f"moisac: {spec.name} [{spec.profile}]: no run is done yet{hint}; run `moisac study run {args.file}`",
               file=sys.stderr)
         return 1
+    if _refuse_partial(args, spec, p, {r.key for r in p.done} | {r.key for r in p.pending if args.stale and
+                                                                   r.base_key in idx}):
+        return 2
     if usable < len(p.unique) or hint:
         print(f"moisac: warning: {len(p.unique) - len(p.done)} of {len(p.unique)} runs not done under the current "
               f"code{hint or (f', {old} taken from an older version' if old else '')}; plotting what there is",
@@ -427,8 +480,6 @@ def _cmd_table(args) -> int:
 
     spec = _spec(args)
     p = plan_study(spec, args.cache)
-    for path in p.cache.broken.values():
-        print(f"moisac: warning: {path}: a done run whose result does not parse; left out", file=sys.stderr)
     if args.eval_curve and not spec.run.get("eval_every"):
         raise ConfigError("run.eval_every", spec.run.get("eval_every"), "an integer > 0 for --eval-curve (this "
                           "profile evaluates only after training)", source=f"{args.file} [profile {spec.profile}]")
@@ -437,6 +488,10 @@ def _cmd_table(args) -> int:
     except NoResults:  # an empty cache: said below as "n of n runs missing", with the command that fills it
         df = pd.DataFrame()
     n, have = len(p.unique), len(set(df["key"])) if len(df) else 0
+    if have and _refuse_partial(args, spec, p, set(df["key"])):
+        return 2
+    for b in p.cache.broken.values():
+        print(f"moisac: warning: {b.path} {b.why}: a done run that is not intact; left out", file=sys.stderr)
     if have < n:
         print(f"moisac: {n - have} of {n} runs missing: run `moisac study run {args.file} --profile {spec.profile}"
               f"{f' --cache {args.cache}' if args.cache else ''}`", file=sys.stderr)
@@ -454,7 +509,8 @@ def _cmd_table(args) -> int:
             from .results import pareto_table
 
             print("\nPareto analysis (solvers.pareto: shared normalisation, reference point 1.1 of the nadir; "
-                  "HV and EU per seed, mean and 95% CI):")
+                  "HV and EU per seed, mean and 95% CI; wall_s: the jobs' whole wall-clock seconds, "
+                  "resumed attempts included):")
             print(pareto_table(spec, cache=args.cache, stale=args.stale).to_string(
                 index=False, float_format=lambda v: f"{v:.4g}"))
     if args.csv:

@@ -196,7 +196,11 @@ class Study:
 def _read_toml(path: Path) -> dict[str, Any]:
     """A TOML file's table; ConfigError naming the file when it is unreadable or not TOML."""
     try:
-        return tomllib.loads(path.read_text())
+        data = path.read_bytes()
+        if data.startswith(b"\xef\xbb\xbf"):  # tomllib would say only "Invalid statement (at line 1, column 1)"
+            raise ConfigError("<toml>", "the file starts with a UTF-8 byte-order mark (BOM)",
+                              "TOML without a byte-order mark (save the file as UTF-8 without BOM)", source=str(path))
+        return tomllib.loads(data.decode("utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise ConfigError("<toml>", str(e), "valid TOML", source=str(path)) from None
     except (OSError, UnicodeDecodeError) as e:
@@ -346,10 +350,12 @@ def _metrics(v: Any, key: str) -> tuple[str, ...]:
 def _scenario(d: Any, key: str) -> dict[str, Any]:
     _table(d, key)
     flat = _flat(d, key + ".")
-    names = set(Scenario.field_names())
+    names = Scenario.field_names()
     for k, v in flat.items():
-        if k not in names:
-            raise ConfigError(f"{key}.{k}", v, f"a scenario field, one of {sorted(names)}")
+        if k not in names:  # the key is what is wrong, not its value: name it as unknown
+            from moisac.names import UnknownName
+
+            raise UnknownName(f"{key}.{k}", k, names, "scenario field")
         try:
             Scenario().with_overrides({k: v})
         except ConfigError as e:

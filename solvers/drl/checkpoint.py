@@ -17,7 +17,10 @@ and episodes.csv hold exactly them. The kill points of a save are listed at `moi
 checkpoint.pt is a dict of tensors, lists and strings (``torch.load(weights_only=True)``):
 "key", "episode" (finished), "steps" (slots so far), "episodes" and "eval" (the CSV rows),
 "sample_gens" and "warm_gens" (torch generator states), "env_rngs" (each copy's numpy bit-generator
-state as JSON) and, for an agent that learns, "agent" and "buffer" (their state dicts).
+state as JSON), "elapsed_s" (the training wall-clock seconds so far, over every process that resumed the
+run: `RunState.elapsed`) and, for an agent that learns, "agent" and "buffer" (their state dicts).
+"elapsed_s" is bookkeeping: it enters neither the key nor any number of the run, and a checkpoint
+written before it was recorded loads with 0 for it (the total then leaves out the time before it).
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,6 +64,13 @@ class RunState:
     steps: int = 0  # slots so far, over all episodes
     episodes: list[dict] = field(default_factory=list)  # the rows of episodes.csv
     eval: list[dict] = field(default_factory=list)  # the rows of eval.csv
+    elapsed_before: float = 0.0  # training seconds of the processes before this one (the checkpoint's)
+    started: float = field(default_factory=time.perf_counter)  # when this process began the run
+
+    def elapsed(self) -> float:
+        """Training wall-clock seconds so far: this process's since it began the run (`started`) plus
+        those of the earlier processes that the restored checkpoint held."""
+        return self.elapsed_before + time.perf_counter() - self.started
 
 
 def write_csv(path: Path, fields, rows: list[dict]) -> None:
@@ -111,11 +123,15 @@ class RunDir:
             run.env.set_rng_states([json.loads(st) for st in ck["env_rngs"]])
             run.episode, run.steps = int(ck["episode"]), int(ck["steps"])
             run.episodes, run.eval = ck["episodes"], ck["eval"]
+            before = float(ck.get("elapsed_s", 0.0))  # absent from checkpoints older than it: 0
+            run.elapsed_before = before if math.isfinite(before) and before >= 0 else 0.0
         except CheckpointError:
             raise
-        except Exception as e:  # a truncated or foreign file
+        except Exception as e:  # a truncated or foreign file: one line, and the way out
+            cause = " ".join(str(e).split()).split(". ")[0][:160]  # torch's text runs to paragraphs
             raise CheckpointError(f"{self.ckpt_path}: cannot be read as a moisac checkpoint "
-                                  f"({type(e).__name__}: {e})") from None
+                                  f"({type(e).__name__}: {cause}); rerun with --no-resume (resume=False) to "
+                                  f"start afresh over it, or use another --out") from None
         return True
 
     def write_tables(self, run: RunState, points: bool = False) -> None:
@@ -139,6 +155,7 @@ class RunDir:
             ck["buffer"] = run.buffer.state_dict()
         self.write_tables(run, points=True)
         fault_point("train.before_checkpoint")
+        ck["elapsed_s"] = run.elapsed()  # up to this save (its checkpoint's own write is not counted)
         atomic_write(self.ckpt_path, lambda f: torch.save(ck, f))
         fault_point("train.after_checkpoint")
 
