@@ -199,8 +199,10 @@ def test_a_truncated_result_is_reported_and_recomputed(reference, tmp_path, caps
     key = sorted(d.parent.name for d in (cache / "runs").glob("*/done"))[0]
     bad = cache / "runs" / key / "result.json"
     bad.write_text(bad.read_text()[:40])
-    # study table leaves it out and says so
-    assert main(["study", "table", str(f), "--cache", str(cache)]) == 0
+    # study table refuses a table short of a seed (exit 2), and with --allow-partial leaves it out and says so
+    assert main(["study", "table", str(f), "--cache", str(cache)]) == 2
+    assert "1 of 8 runs missing, 1 of them broken" in capsys.readouterr().err
+    assert main(["study", "table", str(f), "--cache", str(cache), "--allow-partial"]) == 0
     err = capsys.readouterr().err
     assert str(bad) in err and "1 of 8 runs missing" in err
     # study run: the warning with the path; the run is filled in again from its job's job.json
@@ -234,7 +236,7 @@ def test_table_and_status_say_what_is_missing(reference, tmp_path, capsys):
     shutil.copytree(ref_cache, part)
     for d in sorted((part / "runs").iterdir())[:3]:
         (d / "done").unlink()
-    assert main(["study", "table", str(f), "--cache", str(part)]) == 0
+    assert main(["study", "table", str(f), "--cache", str(part), "--allow-partial"]) == 0
     assert "3 of 8 runs missing" in capsys.readouterr().err
     # a started job without a checkpoint does not "resume from its checkpoint"
     (part / "jobs" / "started").mkdir()

@@ -16,9 +16,12 @@
 Every file is written to a temporary file in its folder, flushed, fsynced and renamed over its name,
 so a kill at any moment leaves either the old state or the new one. A run whose `done` marker is
 missing is not done, whatever else its folder holds; a job whose job.json exists has finished, and its
-runs are filled in from it without recomputing anything. A run whose marker exists but whose result.json
-does not parse (a disk that lost it, a hand edit) is not done either: `broken` records its path, and the
-runner reports it and computes it again.
+runs are filled in from it without recomputing anything. A run whose marker exists but that is not intact
+(a disk that lost a file, a hand edit) is not done either: `broken` records the file at fault and why, and
+the runner reports it and computes it again. Intact (`Cache.fault`): the marker, result.json and
+config.json parse; the marker and the result name the run's key, config.json hashes to it (`run_key`);
+the job.json of the run's job, if there is one (a committed cache keeps only runs/), parses and lists
+the run.
 
 Kill points (`moisac.atomic.fault_point`) of `write_run`: ``runner.before_result`` (config.json written),
 ``runner.after_result``, ``runner.before_done``, ``runner.after_done`` (tests/test_reliability_runner.py).
@@ -27,40 +30,109 @@ Kill points (`moisac.atomic.fault_point`) of `write_run`: ``runner.before_result
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
 from ..atomic import atomic_write_text, fault_point
+from .expand import run_key
 
-__all__ = ["Cache", "atomic_write_text"]
+__all__ = ["Cache", "Broken", "atomic_write_text"]
+
+
+@dataclass(frozen=True)
+class Broken:
+    """A run marked done that is not intact: the file at fault and what is wrong with it ("does not
+    parse"; ``str``: the path)."""
+
+    path: Path
+    why: str
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+
+def _json(path: Path) -> Any:
+    """The parsed file, or a `Broken` saying it is missing or does not parse."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return Broken(path, "is missing")
+    except (OSError, ValueError, RecursionError):  # UnicodeDecodeError included
+        return Broken(path, "does not parse")
 
 
 class Cache:
     def __init__(self, root: str | Path):
         self.root = Path(root)
-        self._valid: set[str] = set()  # runs seen done with a readable result.json
-        self.broken: dict[str, Path] = {}  # run key -> result.json of a run marked done that does not parse
+        self._valid: set[str] = set()  # runs seen done and intact
+        self.broken: dict[str, Broken] = {}  # run key -> what is wrong with a run marked done (`fault`)
+        self._jobs: dict[str, frozenset[str] | Broken] = {}  # job key -> runs its job.json lists, or what is wrong
 
     # -- runs ------------------------------------------------------------------------------------
     def run_dir(self, key: str) -> Path:
         return self.root / "runs" / key
 
     def done(self, key: str) -> bool:
-        """The run's `done` marker exists and its result.json parses (else: not done; if only the
-        result is unreadable, the run is recorded in `broken`)."""
+        """The run's `done` marker exists and the run is intact (else: not done; a marked run that is not
+        intact is recorded in `broken`, and stays not done until `write_run` writes it again: a job.json
+        rewritten by its job's new execution does not make the old result.json its result)."""
         if key in self._valid:
             return True
-        d = self.run_dir(key)
-        if not (d / "done").exists():
+        if key in self.broken or not (self.run_dir(key) / "done").exists():
             return False
-        try:
-            json.loads((d / "result.json").read_text())
-        except (OSError, ValueError):
-            self.broken[key] = d / "result.json"
+        bad = self.fault(key)
+        if bad is not None:
+            self.broken[key] = bad
             return False
         self.broken.pop(key, None)
         self._valid.add(key)
         return True
+
+    def fault(self, key: str) -> Broken | None:
+        """What is wrong with the files of marked run `key` (the module docstring), or None if intact."""
+        d = self.run_dir(key)
+        try:
+            marker = (d / "done").read_text().strip()
+        except (OSError, ValueError):
+            return Broken(d / "done", "does not parse")
+        if marker != key:
+            return Broken(d / "done", "names another run")
+        res = _json(d / "result.json")
+        if isinstance(res, Broken):
+            return res
+        if not isinstance(res, dict) or res.get("key") != key:
+            return Broken(d / "result.json", "is not the result of this run")
+        cfg = _json(d / "config.json")
+        if isinstance(cfg, Broken):
+            return cfg
+        try:
+            got = run_key(cfg)
+        except (TypeError, ValueError):  # NaN
+            got = "nothing"
+        if got != key:
+            return Broken(d / "config.json", f"does not match the run's key (it hashes to {got})")
+        job = res.get("job")
+        if isinstance(job, str) and job:
+            runs = self._job_runs(job)
+            if isinstance(runs, Broken):
+                return runs
+            if runs is not None and key not in runs:
+                return Broken(self.job_dir(job) / "job.json", f"(its job's record) does not list run {key}")
+        return None
+
+    def _job_runs(self, job: str) -> frozenset[str] | Broken | None:
+        """The run keys that job `job`'s job.json lists, what is wrong with it, or None if it has none."""
+        if job not in self._jobs:
+            f = self.job_dir(job) / "job.json"
+            if not f.exists():
+                return None
+            data = _json(f)
+            runs = data.get("runs") if isinstance(data, dict) else None
+            self._jobs[job] = (data if isinstance(data, Broken) else
+                               frozenset(runs) if isinstance(runs, list) and all(isinstance(k, str) for k in runs)
+                               else Broken(f, "is not the record of a job"))
+        return self._jobs[job]
 
     def read(self, key: str) -> dict[str, Any]:
         return json.loads((self.run_dir(key) / "result.json").read_text())
@@ -93,6 +165,7 @@ class Cache:
 
     def write_job(self, key: str, payload: dict[str, Any]) -> None:
         atomic_write_text(self.job_dir(key) / "job.json", json.dumps(payload))
+        self._jobs.pop(key, None)
 
     def finished_jobs(self) -> Iterable[tuple[Path, dict[str, Any]]]:
         """(job dir, payload) of every job that finished."""

@@ -56,12 +56,9 @@ def stale_index(cache: Cache) -> dict[str, str]:
         return {}
     for d in runs.iterdir():
         done = d / "done"
-        if not done.exists():
+        if not done.exists() or cache.fault(d.name) is not None:  # not intact: not a result to use
             continue
-        try:
-            cfg = json.loads((d / "config.json").read_text())
-        except (OSError, ValueError):
-            continue
+        cfg = json.loads((d / "config.json").read_text())
         b, t = base_key(cfg), done.stat().st_mtime
         if b not in out or out[b][0] < t:
             out[b] = (t, d.name)
@@ -105,7 +102,7 @@ class RunSummary:
     failed: list[tuple[str, str]] = field(default_factory=list)  # (job key, error)
     jobs: int = 0  # jobs this runner executed
     elsewhere: int = 0  # runs another runner on the same cache computed while this one ran (read, not redone)
-    broken: list[str] = field(default_factory=list)  # result.json files of done runs that did not parse
+    broken: list[str] = field(default_factory=list)  # the files at fault of done runs not intact (`Cache.fault`)
 
 
 def _recover(cache: Cache, by_key: dict[str, Run], job_key: str) -> int:
@@ -141,8 +138,8 @@ def run_study(spec: Spec, cache_root: str | Path | None = None, workers: int = 1
     p = plan_study(spec, cache_root)
     cache, by_key = p.cache, {r.key: r for r in p.pending}
     summary = RunSummary(total=len(p.unique), cached=len(p.done), broken=[str(v) for v in p.cache.broken.values()])
-    for path in summary.broken:
-        print(f"moisac: warning: {path}: a done run whose result does not parse; computing it again",
+    for b in p.cache.broken.values():
+        print(f"moisac: warning: {b.path} {b.why}: a done run that is not intact; computing it again",
               file=sys.stderr)
     # 0. Temporary files a killed writer left in the folders of the runs to write (those of a live
     # writer, another runner on this machine, are kept; the jobs' folders are cleared under their locks).
