@@ -44,7 +44,7 @@ __all__ = ["REGISTRY", "Method", "Options", "PerAgent", "HP", "REFERENCE_OPTIONS
            "benchmark", "check_device",
            "eval_seed", "EVAL_SEED_BASE", "METRICS", "EVAL_FIELDS", "EPISODE_FIELDS", "OBJECTIVES", "CORE_CODE",
            "METHODS", "REFERENCE", "weights", "hypervolume", "expected_utility", "non_dominated", "best_for_weight",
-           "CheckpointError", "TrainingDiverged", "load_ref"]
+           "CheckpointError", "TrainingDiverged", "load_ref", "memory_estimate"]
 
 
 def check_device(device: Any, name: str = "device") -> str:
@@ -99,6 +99,36 @@ def format_diagnosis(d: dict[str, Any]) -> str:
     from .drl.diagnose import format_report
 
     return format_report(d)
+
+
+def memory_estimate(name: str, scenario, K: int, episodes: int, hp: dict[str, Any] | None = None, *,
+                    names: dict[str, str], set_hp: typing.Iterable[str] = (), set_scenario: dict[str, Any] | None = None,
+                    eval_episodes: int = 3, dtype: str = "float32", what: str = "the run"):
+    """A `moisac.budget.Estimate` of a job of K runs of method `name`, before anything is built: for a
+    DRL method its networks, optimiser state, replay buffers and batches (`solvers.drl.budget`), for
+    the others the environment and the rows. ``hp``: the option values over the method's settings;
+    ``names``: the user's names of "K" and "episodes"; ``set_hp``: the hyperparameters the user set
+    ("hidden"), ``set_scenario``: {the scenario fields the user set, by the name they typed ("bs.antennas",
+    "scenario.irs.lx"): value}; these are the candidates for the input that drives the estimate."""
+    from moisac.budget import Estimate, environment_bytes
+
+    m = method(name)
+    hp = dict(hp or {})
+    if m.family == "drl" or (m.trains and m.options is HP):
+        from .drl.budget import estimate
+        from .drl.common import HParams
+
+        h = HParams().with_overrides({**m.settings, **hp})
+        return estimate(name, h, scenario, int(K), int(episodes), names=names,
+                        hp_set={k: hp[k] for k in set_hp if k in hp}, scenario_set=set_scenario,
+                        eval_episodes=eval_episodes, dtype=dtype, action_mode=m.extra.get("action_mode", "full"),
+                        what=what)
+
+    def parts(v):
+        k = int(v[names["K"]])
+        return {"environment": environment_bytes(scenario, k), "episode rows": 1200.0 * k * eval_episodes}
+
+    return Estimate({names["K"]: int(K)}, {names["K"]: 1}, parts, what)
 
 
 BENCHMARKS = {"train": "solvers.drl.bench:run", "paper-cost": "solvers.drl.bench:paper_cost",

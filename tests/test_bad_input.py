@@ -88,6 +88,49 @@ ROWS += [
     (["demo", "--set", "bss.antennas=4"], "did you mean bs.antennas?"),
 ]
 
+# sizes (issue 38): a run or study too large for the machine is refused before anything is built or written
+# (`moisac.budget`), naming the input that drives the estimate; {fresh} is an --out that must stay absent
+NEW = ["train", "--algo", "ddpg", "--episodes", "1", "--set", "horizon.slots=3", "--out", "{fresh}", "--quiet"]
+GDM = [*NEW[:2], "gdmddpg", *NEW[3:]]
+SAC = [*NEW[:2], "sac", *NEW[3:]]
+USERS = "users.positions=[" + ",".join(f"[{i % 200}.0,{i // 200}.0,0.0]" for i in range(256)) + "]"
+ROWS += [
+    ([*NEW, "--seeds", "100000000000"], "--seeds"),
+    ([*NEW, "--seeds", "1000000"], "--seeds"),
+    ([*NEW, "--hp", "hidden=100000000"], "hp.hidden"),
+    ([*SAC, "--hp", "hidden=100000000"], "hp.hidden"),
+    ([*NEW, "--hp", "buffer_size=10**12"], "buffer_size"),
+    ([*NEW, "--hp", "buffer_size=1000000000000"], "hp.buffer_size"),
+    ([*NEW, "--hp", "batch_size=100000000"], "hp.batch_size"),
+    ([*GDM, "--hp", "diffusion_steps=1000000"], "hp.diffusion_steps"),
+    ([*NEW, "--episodes", "1000000000000"], "--episodes"),
+    ([*NEW, "--set", "irs.lx=1000000"], "irs.lx"),
+    ([*NEW, "--set", "bs.antennas=1024", "--set", USERS], "bs.antennas"),
+    ([*NEW, "--max-memory", "1MB"], "--max-memory"),
+    ([*NEW, "--max-memory", "lots"], "--max-memory"),
+    ([*NEW, "--max-memory", "0"], "--max-memory"),
+    (["train", "--algo", "ao-hover", "--set", "horizon.slots=3", "--out", "{fresh}", "--seeds", "100000000000"], "--seeds"),
+    (["train", "--algo", "hybrid-sac", "--set", "horizon.slots=3", "--out", "{fresh}", "--hp", "buffer_size=1000000000000"],
+     "hp.buffer_size"),
+    (["study", "run", "{million}", "--cache", "{fresh}", "--dry-run"], "seeds"),
+    (["study", "run", "{million}", "--cache", "{fresh}"], "seeds"),
+    (["study", "run", "{wide}", "--cache", "{fresh}", "--dry-run"], "hp.hidden"),
+    (["study", "run", "{antennas}", "--cache", "{fresh}"], "scenario.bs.antennas"),
+    (["study", "run", "{long}", "--cache", "{fresh}"], "run.episodes"),
+    (["study", "run", "{sweep}", "--cache", "{fresh}"], "hp.hidden"),
+    (["study", "run", "{study}", "--cache", "{fresh}", "--max-runs", "1"], "seeds"),
+    (["study", "run", "{study}", "--cache", "{fresh}", "--max-runs", "0"], "--max-runs"),
+    (["study", "run", "{study}", "--cache", "{fresh}", "--max-memory", "1KB"], "--max-memory"),
+    (["reproduce", "--studies", "{huge}", "--cache", "{fresh}", "--out", "{fresh}"], "hp.hidden"),
+]
+DRL_STUDY = STUDY.replace('methods = ["sensing-optimal"]', 'methods = ["sensing-optimal", "ddpg"]')
+SIZES = {"million": DRL_STUDY.replace("seeds = [0, 1]", f"seeds = {list(range(1_000_000))}"),
+         "wide": DRL_STUDY + "[hp]\nhidden = 100000000\n",
+         "antennas": DRL_STUDY.replace("[scenario]", "[scenario]\n\"bs.antennas\" = 1024\n\"users.positions\" = "
+                                       + USERS.split("=", 1)[1]),
+         "long": DRL_STUDY.replace("eval_episodes = 1\n[plot]", "eval_episodes = 1\nepisodes = 1000000000000\n[plot]"),
+         "sweep": DRL_STUDY + "[sweep.grid]\n\"hp.hidden\" = [8, 100000000]\n"}
+
 
 @pytest.fixture(scope="module")
 def ws(tmp_path_factory):
@@ -98,8 +141,15 @@ def ws(tmp_path_factory):
     assert main(["study", "run", str(study), "--cache", str(root / "cache"), "--quiet"]) == 0
     assert main([*TRAIN, "--out", str(root / "run")]) == 0
     (root / "file").write_text("a regular file\n")
+    sizes = {}
+    for name, text in SIZES.items():
+        (root / f"{name}.toml").write_text(text)
+        sizes[name] = str(root / f"{name}.toml")
+    (root / "huge").mkdir()
+    (root / "huge" / "wide.toml").write_text(SIZES["wide"])
     return {"run": str(root / "run"), "study": str(study), "cache": str(root / "cache"), "typo": str(typo),
-            "file": str(root / "file"), "root": root}
+            "file": str(root / "file"), "root": root, "fresh": str(root / "fresh"), "huge": str(root / "huge"),
+            **sizes}
 
 
 def digest(root: Path) -> dict[str, str]:
@@ -119,6 +169,7 @@ def test_bad_input_exits_2_naming_it_and_changes_nothing(argv, name, ws, capsys)
     assert "Traceback" not in err + out
     assert len(err.strip().splitlines()) == 1, err
     assert digest(ws["root"]) == before
+    assert not Path(ws["fresh"]).exists()  # not even an empty folder
 
 
 # misleading messages (issue 38), the ones that need their own set-up

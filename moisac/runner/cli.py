@@ -36,9 +36,15 @@ _PARTIAL = ("go on when a method has fewer seeds than the study asks for (runs m
             "exit 2): use the runs there are, with a warning")
 
 
+_MAXMEM = ("refuse a job (or --workers jobs side by side) estimated to need more memory than SIZE (16GiB, 512MB; "
+           "default 80%% of this machine's)")
+
+
 def _common(p: argparse.ArgumentParser, cache: bool = True) -> None:
     p.add_argument("--profile", default="quick",
                    help="profile of the study file: quick (default), paper, converge (studies/profiles.toml) or its own")
+    p.add_argument("--max-runs", type=int, default=None, metavar="N",
+                   help="refuse a study of more than N runs (default 100000), counted before any is made")
     if cache:
         p.add_argument("--cache", default=None, metavar="DIR",
                        help="cache folder of this study (default results/<study name>)")
@@ -139,6 +145,7 @@ def add_parsers(sub) -> None:
     _common(r)
     _exec(r)
     r.add_argument("--dry-run", action="store_true", help="validate and list the runs and jobs; start nothing")
+    r.add_argument("--max-memory", default=None, metavar="SIZE", help=_MAXMEM)
     r.add_argument("--methods", default=None, metavar="NAME[,NAME]",
                    help="compute only these of the profile's methods (comma-separated); the run keys do not "
                         "change, so a later run of the whole profile reuses what this one computed")
@@ -191,13 +198,64 @@ def add_parsers(sub) -> None:
                     help=argparse.SUPPRESS)  # the old name of --cache
     rp.add_argument("--out", default="paper_figs", help="figure folder (default paper_figs)")
     rp.add_argument("--dry-run", action="store_true", help="validate every study and count the runs; start nothing")
+    rp.add_argument("--max-memory", default=None, metavar="SIZE", help=_MAXMEM)
     rp.set_defaults(func=_cmd_reproduce)
 
 
 def _spec(args):
     from .schema import load_study
 
-    return load_study(_study_file(args.file)).spec(args.profile)
+    return load_study(_study_file(args.file)).spec(args.profile, max_runs=_max_runs(args))
+
+
+def _max_runs(args) -> int | None:
+    n = getattr(args, "max_runs", None)
+    if n is not None and n < 1:
+        raise ConfigError("--max-runs", n, "an integer >= 1")
+    return n
+
+
+def _max_memory(args) -> int | None:
+    from moisac.budget import parse_size
+
+    v = getattr(args, "max_memory", None)
+    return parse_size(v) if v is not None else None
+
+
+def preflight(spec, plans, workers: int, max_memory: int | None = None) -> float:
+    """The pre-flight budget of a study (`moisac.budget`), before anything is written: every job's memory
+    estimated from its inputs (`solvers.api.memory_estimate`) and the `workers` largest together against
+    --max-memory or this machine's memory. A job over the limit is refused naming the study key that
+    drives it (``hp.hidden``, ``scenario.bs.antennas``, ``seeds``, ``run.episodes``); jobs that each fit
+    but not side by side name --workers. Returns the planned peak in bytes."""
+    from moisac import budget
+    from solvers import api
+
+    src = f"{spec.path} [profile {spec.profile}]"
+    sweep = spec.sweep_keys
+    hp_keys = set(spec.hp) | {k[3:] for k in sweep if k.startswith("hp.")}
+    totals = []
+    for jp in plans:
+        job = jp.job()
+        sc = job.scenarios[0]
+        est = api.memory_estimate(
+            job.method, sc, job.K, max(int(job.episodes), 1), dict(job.hp or {}),
+            names={"K": "seeds", "episodes": "run.episodes"}, set_hp=sorted(hp_keys),
+            set_scenario={**{f"scenario.{k}": v for k, v in spec.scenario.items()},
+                          **{k: v for k, v in jp.runs[0].point if k.startswith("scenario.")}}, eval_episodes=job.eval_episodes, dtype=job.dtype,
+            what=f"job {jp.key} ({jp.method}, {job.K} agent(s); run.max_agents caps that)")
+        try:
+            totals.append(budget.check(est, max_memory))
+        except ConfigError as e:
+            raise e.with_source(src) from None
+    peak = sum(sorted(totals, reverse=True)[:workers])
+    limit = max_memory if max_memory is not None else (
+        budget.HEADROOM * budget.machine_memory() if budget.machine_memory() else None)
+    if limit is not None and peak > limit and workers > 1:
+        raise ConfigError("--workers", workers, f"as many jobs side by side as fit in memory: the {workers} largest "
+                                                f"of {spec.name} need about {budget.format_bytes(peak)} together, "
+                                                f"more than {budget.format_bytes(limit)}", source=src)
+    return peak
 
 
 _LIST = "all of them: moisac study list"
@@ -330,13 +388,17 @@ def _only_jobs(spec, args) -> frozenset[str] | None:
 def _cmd_run(args) -> int:
     _check_exec(args)
     spec = _max_agents(_only_methods(_spec(args), args.methods), args.max_agents)
+    peak = preflight(spec, _describe(spec, args.cache, args.workers)[1], args.workers, _max_memory(args))
     jobs = _only_jobs(spec, args)
     if args.dry_run:
+        from moisac.budget import format_bytes
+
         p, plans = _describe(spec, args.cache, args.workers)
         if jobs is not None:
             plans = [jp for jp in plans if jp.key in jobs]
         print(f"{spec.name} [{spec.profile}]: {len(p.runs)} runs ({len(p.unique)} distinct), {len(p.done)} done, "
-              f"{len(p.pending)} to compute in {len(plans)} batched job(s); cache {p.cache.root}")
+              f"{len(p.pending)} to compute in {len(plans)} batched job(s); cache {p.cache.root}; memory planned "
+              f"about {format_bytes(peak)} with --workers {args.workers}")
         from solvers import api
 
         for jp in plans:
@@ -537,7 +599,10 @@ def _cmd_reproduce(args) -> int:
         files = [f for f in files if f.stem in only]
     if not files:
         raise ConfigError("--studies", str(folder), "a folder holding study files (*.toml)")
-    specs = [load_study(f).spec(args.profile) for f in files]  # every file is checked before anything runs
+    specs = [load_study(f).spec(args.profile, max_runs=_max_runs(args)) for f in files]  # all checked first
+    for spec in specs:  # and every study's budget, before anything runs
+        preflight(spec, _describe(spec, Path(args.cache) / spec.name, args.workers)[1], args.workers,
+                  _max_memory(args))
     if args.dry_run:
         for spec in specs:
             p, plans = _describe(spec, Path(args.cache) / spec.name, args.workers)

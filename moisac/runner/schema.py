@@ -187,10 +187,12 @@ class Study:
     profiles: tuple[str, ...] = field(default_factory=tuple)
     bodies: dict[str, dict[str, Any]] = field(default_factory=dict)  # each profile, shared and extends merged
 
-    def spec(self, profile: str) -> Spec:
+    def spec(self, profile: str, max_runs: int | None = None) -> Spec:
+        """The resolved profile; ConfigError when it has more runs than ``max_runs`` (default
+        `moisac.budget.MAX_RUNS`), counted from its lists before any run is made."""
         if profile not in self.profiles:
             raise ConfigError("--profile", profile, f"one of the profiles of {self.path}: {list(self.profiles)}")
-        return _resolve(self, profile)
+        return _resolve(self, profile, max_runs)
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
@@ -332,7 +334,8 @@ def _methods(v: Any, key: str) -> tuple[str, ...]:
 def _seeds(v: Any, key: str) -> tuple[int, ...]:
     if not isinstance(v, list) or not v:
         raise ConfigError(key, v, "a non-empty list of integer seeds")
-    out = coerce(key, v, tuple[int, ...])
+    # plain non-negative ints (the usual list) as they are; anything else through the checked coercion
+    out = tuple(v) if all(type(x) is int and x >= 0 for x in v) else coerce(key, v, tuple[int, ...])
     if len(set(out)) != len(out) or min(out) < 0:
         raise ConfigError(key, v, "distinct integer seeds >= 0")
     return out
@@ -496,7 +499,23 @@ def _check_parts(d: Mapping, prefix: str) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def _resolve(study: Study, profile: str) -> Spec:
+def _count_runs(spec: Spec, pfx: str, own: set[str], max_runs: int | None) -> None:
+    """The pre-flight count of a study's runs: methods x sweep points x seeds, from the lists' lengths
+    (nothing expanded), against ``max_runs`` (`moisac.budget.check_runs`); the error names the key of
+    the largest factor (under ``profiles.<name>.`` where the profile sets it: ``own``)."""
+    import math
+
+    from moisac.budget import check_runs
+
+    points = math.prod(len(v) for v in spec.grid.values()) * (len(next(iter(spec.zip.values()))) if spec.zip else 1)
+    factors = {"methods": len(spec.methods), "sweep": points, "seeds": len(spec.seeds)}
+    try:
+        check_runs(math.prod(factors.values()), factors, max_runs)
+    except ConfigError as e:
+        raise ConfigError((pfx if e.field in own else "") + e.field, e.value, e.expected) from None
+
+
+def _resolve(study: Study, profile: str, max_runs: int | None = None) -> Spec:
     base, prof = study.raw, study.bodies[profile]
     pfx = f"profiles.{profile}."
 
@@ -519,6 +538,7 @@ def _resolve(study: Study, profile: str) -> Spec:
     plot = {**_plot(base.get("plot", {}), "plot"), **_plot(prof.get("plot", {}), pfx + "plot")}
     spec = Spec(study.name, str(study.path), profile, coerce("title", base.get("title", study.name), str),
                 methods, seeds, metrics, scenario, run, grid, zipped, plot, options)
+    _count_runs(spec, pfx, set(prof), max_runs)
     _check_plot(spec, pfx)
     _check_points(spec, pfx)
     return spec
