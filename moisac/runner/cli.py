@@ -398,7 +398,7 @@ def _cmd_run(args) -> int:
             plans = [jp for jp in plans if jp.key in jobs]
         print(f"{spec.name} [{spec.profile}]: {len(p.runs)} runs ({len(p.unique)} distinct), {len(p.done)} done, "
               f"{len(p.pending)} to compute in {len(plans)} batched job(s); cache {p.cache.root}; memory planned "
-              f"about {format_bytes(peak)} with --workers {args.workers}")
+              f"about {format_bytes(peak)} with --workers {args.workers}; {_agent_slots(plans):,} training agent-slots")
         from solvers import api
 
         for jp in plans:
@@ -417,6 +417,11 @@ def _cmd_run(args) -> int:
                 print(f"      run {r.key}  seed={r.seed}" + (f"  {pt}" if pt else ""))
         return 0
     return _run_one(spec, args.cache, args, jobs)
+
+
+def _agent_slots(plans) -> int:
+    """The training slots of the jobs, summed over their agents (K x episodes x T; 0 for a baseline)."""
+    return sum(len(jp.runs) * int(jp.runs[0].episodes or 0) * jp.runs[0].scenario.horizon.slots for jp in plans)
 
 
 def _warn_no_learning(spec, cache, workers: int) -> None:
