@@ -28,6 +28,11 @@ evaluates (per-slot convex baselines, closed-form heuristics, the NSGA reference
 * ``trajectories``: when the job asks for them (``Job.trajectory``), per run the UAV positions
   (T + 1, 3) of evaluation episode 0 (start, then after each slot), or None for a method that flies no
   single path per run (a weight-conditioned agent, a front); None when not asked.
+* ``elapsed_s``: the wall-clock seconds the job has cost, counted by a solver that resumes across
+  processes (DRL: this call's time, training and the evaluation after it, plus the training time of the
+  earlier attempts, which its checkpoint carries), so a resumed job reports its whole cost; None for a
+  solver that does not resume (its caller's clock is then the whole cost). Bookkeeping only: it enters
+  no key and no number of the job.
 
 Two kinds of method answer for a whole set of weights at once (`Method.answers_all_weights`, `units`):
 the weight-conditioned DRL preset and the NSGA reference family (`solvers.adapters`).
@@ -251,11 +256,12 @@ class Result:
     eval_curve: Rows = field(default_factory=list)
     fronts: list[Path3] | None = None
     trajectories: list[Path3 | None] | None = None
+    elapsed_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (what the study runner stores in a job's job.json)."""
+        """Plain data (what the study runner stores in a job's job.json, with elapsed_s as its wall_s)."""
         return {"episodes": self.episodes, "eval": self.eval, "eval_curve": self.eval_curve,
-                "trajectories": self.trajectories, "fronts": self.fronts}
+                "trajectories": self.trajectories, "fronts": self.fronts, "elapsed_s": self.elapsed_s}
 
 
 class InvalidResult(RuntimeError):
@@ -306,6 +312,8 @@ def validate(res: Result, job: Job) -> Result:
             A = np.asarray(F, float)
             if A.ndim != 2 or A.shape[0] < 1 or A.shape[1] != 3 or not np.isfinite(A).all():
                 raise bad(f"fronts[{k}]: expected a non-empty list of finite (rate, gain_db, energy)")
+    if res.elapsed_s is not None and not (_finite_or_nan(res.elapsed_s) and res.elapsed_s >= 0):
+        raise bad(f"elapsed_s = {res.elapsed_s!r}: expected None or a finite number of seconds >= 0")
     if not job.trajectory:
         if res.trajectories is not None:
             raise bad("trajectories returned though the job did not ask for them")

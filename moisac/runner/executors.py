@@ -2,7 +2,9 @@
 
 Every backend runs the same function, `execute_job(payload)`, which calls `solvers.api.run` for one
 batched job in its own directory and returns everything the runner stores (the `solvers.api.Result`
-as plain data: rows, the evaluation curve, UAV trajectories when the job asks for them, fronts). The
+as plain data: rows, the evaluation curve, UAV trajectories when the job asks for them, fronts) and
+``wall_s``, the job's whole cost in wall-clock seconds: a resumed DRL job's includes the attempts
+before the resume (`Result.elapsed_s`, carried by its checkpoint), any other job's is this call's. The
 runner, in the main process, writes what comes back; workers write nothing but the solver's own files
 (DRL checkpoints, so a killed job resumes).
 """
@@ -35,7 +37,12 @@ def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     res = api.run(job, out, progress=payload.get("progress", False))
-    return {"runs": list(payload["runs"]), "method": job.method, **res.to_dict(), "wall_s": time.perf_counter() - t0}
+    wall = time.perf_counter() - t0
+    data = res.to_dict()
+    elapsed = data.pop("elapsed_s", None)
+    # wall_s (a run's job_wall_s) is the job's whole cost: a solver that resumes (DRL) counts its earlier
+    # attempts too (`Result.elapsed_s`, from its checkpoint); for any other this call's wall time is all
+    return {"runs": list(payload["runs"]), "method": job.method, **data, "wall_s": wall if elapsed is None else elapsed}
 
 
 # ----------------------------------------------------------------------------------------------

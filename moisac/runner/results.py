@@ -170,7 +170,10 @@ def costs(study: str | Path | Spec, profile: str = "quick", cache: str | Path | 
     """What each method's results cost: per method, the number of runs, of batched jobs, of trained
     agents (DRL: a weight-conditioned preset trains one agent per seed, a weighted-sum preset one per
     run) and the jobs' summed wall-clock seconds (`job_wall_s`, as measured by the worker; NaN for
-    results of a cache written before it was recorded)."""
+    results of a cache written before it was recorded). A job's `job_wall_s` is its whole cost across
+    resumes: a DRL job killed and resumed counts each killed attempt's training up to its last
+    checkpoint (which carries the time) and all of the attempt that finished it, evaluation included;
+    results computed before checkpoints carried it count only the attempt after the last resume."""
     spec = resolve_spec(study, profile)
     acc: dict[str, dict[str, Any]] = {}
     for r, _, res in _rows(spec, cache, stale):
@@ -197,7 +200,8 @@ def pareto_table(study: str | Path | Spec, profile: str = "quick", cache: str | 
     reference point) of each seed's point set (a weighted-sum method: its runs over the sweep; a
     reference method: its front), as the mean and CI half-width over seeds; the hypervolume of the
     method's pooled points over all seeds; the points and how many are non-dominated; and the cost
-    (`costs`). Sorted by mean hypervolume, best first."""
+    (`costs`: trained_agents, and wall_s, the jobs' summed `job_wall_s`, each job's whole cost across
+    resumes). Sorted by mean hypervolume, best first."""
     OBJECTIVES, expected_utility, hypervolume = api.OBJECTIVES, api.expected_utility, api.hypervolume
     non_dominated, weights = api.non_dominated, api.weights
     df = fronts(study, profile, cache, stale)

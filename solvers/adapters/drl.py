@@ -4,10 +4,15 @@
 A weight-conditioned preset (`Method.answers_all_weights`, beyond the paper) trains one agent per
 distinct (scenario without zeta, seed) of the job with a weight drawn per episode, then evaluates it
 at every run's zeta (`solvers.drl.train.evaluate_weights`); run k's row is its agent at its weight.
+
+`Result.elapsed_s` is the job's whole cost: the wall-clock time of this call (training, then the
+evaluation after it) plus the training time of the earlier attempts that the checkpoint it resumed from
+carried (`train`'s ``elapsed_before_s``).
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,8 +41,9 @@ def _paths(r: dict[str, np.ndarray], K: int) -> list[Path3]:
 
 def solve(job: Job, out: Path, progress: bool) -> Result:
     """`Method.solve` of the DRL family (module docstring)."""
+    started = time.perf_counter()
     if method(job.method).answers_all_weights:
-        return _solve_conditioned(job, out, progress)
+        return _solve_conditioned(job, out, progress, started)
     from solvers.drl.train import load_agent, rollout, train
 
     spec = _spec(job, job.seeds, job.scenarios, per_agent=True)
@@ -47,10 +53,15 @@ def solve(job: Job, out: Path, progress: bool) -> Result:
         spec2, agent = load_agent(out, device=job.device)
         paths = _paths(rollout(agent, spec2, seeds=[eval_seed(s, 0) for s in job.seeds]), job.K)
     return Result(eval=[r for r in res["eval"] if r["episode"] == spec.episodes], episodes=res["episodes"],
-                  eval_curve=res["eval"], trajectories=paths)
+                  eval_curve=res["eval"], trajectories=paths, elapsed_s=_elapsed(res, started))
 
 
-def _solve_conditioned(job: Job, out: Path, progress: bool) -> Result:
+def _elapsed(res: dict, started: float) -> float:
+    """The job's whole cost (module docstring): since `started`, plus the attempts before the resume."""
+    return res["elapsed_before_s"] + time.perf_counter() - started
+
+
+def _solve_conditioned(job: Job, out: Path, progress: bool, started: float) -> Result:
     from solvers.drl.train import evaluate_weights, load_agent, train
 
     us, of = units(job)
@@ -68,4 +79,4 @@ def _solve_conditioned(job: Job, out: Path, progress: bool) -> Result:
         curve += [{**e, "agent": k} for e in res["eval"] if e["agent"] == of[k]]
     # eval_curve: the periodic evaluations during training, at the neutral weight of the training scenario
     return Result(eval=eval_rows, episodes=ep_rows, eval_curve=curve,
-                  trajectories=[None] * job.K if job.trajectory else None)
+                  trajectories=[None] * job.K if job.trajectory else None, elapsed_s=_elapsed(res, started))

@@ -10,7 +10,9 @@ always) the actions come from `RandomAgent`.
 A run resumes from its checkpoint when the spec matches, so a killed job loses at most
 ``checkpoint_every`` episodes and ends with exactly the numbers and files of an uninterrupted one
 (a save writes the CSVs first and the checkpoint last; a start rewrites the CSVs from the checkpoint:
-`solvers.drl.checkpoint`). Ctrl-C finishes the episode it is in, saves there and raises `Interrupted`
+`solvers.drl.checkpoint`). The checkpoint also carries the training wall-clock time so far, summed over
+the processes that resumed the run, which `train` returns as ``elapsed_s``: a resumed job's whole cost,
+not only its last part. Ctrl-C finishes the episode it is in, saves there and raises `Interrupted`
 (a KeyboardInterrupt naming the episode); a second Ctrl-C stops at once. The rows `train` returns are
 the checkpoint's, equal to eval.csv and episodes.csv once it returns: read the eval curve from them.
 
@@ -21,6 +23,7 @@ offers the loop), `solvers.drl.evaluation`, `solvers.drl.checkpoint` (the run di
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -56,12 +59,18 @@ class TrainingDiverged(RuntimeError):
 
 def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool = True,
           on_episode: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Train (or resume) the job; returns {"episodes": rows, "eval": rows, "out": path}.
+    """Train (or resume) the job; returns {"episodes": rows, "eval": rows, "out": path, "elapsed_s":
+    seconds, "elapsed_before_s": seconds}: ``elapsed_s`` is the training wall-clock time of this call
+    plus that of the earlier calls whose checkpoint it resumed (`RunState.elapsed`), of which
+    ``elapsed_before_s`` is theirs, as the checkpoint held it (0 on a fresh start, and for a checkpoint
+    that predates it).
 
     ``on_episode(done)`` is called after each finished episode (and its checkpoint, if one is due)."""
+    started = time.perf_counter()  # this process's part of the run's cost starts here
     run_dir = RunDir(out, spec)
     run_dir.clean()  # the temporary files of killed writes
     run = _start(spec)
+    run.started = started
     if resume:
         run_dir.restore(run)
     run_dir.write_spec()
@@ -91,7 +100,8 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
                 if run.episode % spec.checkpoint_every:
                     run_dir.save(run)
                 raise Interrupted(run.episode, run_dir.out)
-    return {"episodes": run.episodes, "eval": run.eval, "out": str(run_dir.out)}
+    return {"episodes": run.episodes, "eval": run.eval, "out": str(run_dir.out), "elapsed_s": run.elapsed(),
+            "elapsed_before_s": run.elapsed_before}
 
 
 def _start(spec: TrainSpec) -> RunState:
