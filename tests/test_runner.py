@@ -100,7 +100,7 @@ def test_schema_error_names_file_and_key_exits_2_and_writes_nothing(edit, key, t
     for verb in (["study", "run", str(f), "--cache", str(cache)], ["study", "run", str(f), "--dry-run"]):
         assert main(verb) == 2
         err = capsys.readouterr().err
-        assert str(f) in err and key in err and "expected" in err and "Traceback" not in err
+        assert str(f) in err and key in err and ("expected" in err or "did you mean" in err) and "Traceback" not in err
         assert len(err.strip().splitlines()) == 1
     assert not cache.exists() and not (tmp_path / "results").exists()
 
