@@ -452,14 +452,25 @@ def _run_one(spec, cache, args, jobs=None) -> int:
 
 
 def _cmd_status(args) -> int:
-    from .study import plan_study
+    from .study import plan_study, stale_index
 
     spec = _spec(args)
     p = plan_study(spec, args.cache)
     done, total = Counter(r.method for r in p.done), Counter(r.method for r in p.unique)
+    # runs not done under the current code whose config an older code version computed (a committed cache
+    # after a code change): `study table/plot --stale` use them; `study run` and `reproduce` remake them
+    idx = stale_index(p.cache) if p.pending else {}
+    stale = Counter(r.method for r in p.pending if r.base_key in idx)
     print(f"{spec.name} [{spec.profile}]: {len(p.done)}/{len(p.unique)} distinct runs done; cache {p.cache.root}")
     for m in spec.methods:
-        print(f"  {m:<16} {done[m]:>4}/{total[m]:<4}")
+        print(f"  {m:<16} {done[m]:>4}/{total[m]:<4}" + (f" {stale[m]:>4} stale" if stale[m] else ""))
+    if stale:
+        root = p.cache.root
+        repro = (f"`moisac reproduce --profile {spec.profile}"
+                 + ("" if root.parent == Path("results") else f" --cache {root.parent}") + f" --only {spec.name}`"
+                 if root.name == spec.name else f"`moisac study run {args.file} --profile {spec.profile} --cache {root}`")
+        print(f"  {sum(stale.values())} run(s) stale: done by an older version of the code; {repro} remakes them "
+              "(`study table --stale` and `study plot --stale` use them meanwhile)")
     for b in p.cache.broken.values():
         print(f"moisac: warning: {b.path} {b.why}: a done run that is not intact (`moisac study run` computes it "
               "again)", file=sys.stderr)
