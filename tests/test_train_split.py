@@ -76,7 +76,8 @@ def test_random_method_numbers_are_pinned(tmp_path):
 
 
 def test_checkpoint_format_is_unchanged(tmp_path):
-    base = {"key", "episode", "steps", "episodes", "eval", "sample_gens", "warm_gens", "env_rngs"}
+    # elapsed_s (the training time over every resume) was added later; a checkpoint without it loads
+    base = {"key", "episode", "steps", "episodes", "eval", "sample_gens", "warm_gens", "env_rngs", "elapsed_s"}
     for method, extra in (("random", set()), ("ddpg", {"agent", "buffer"})):
         train(make_spec(method, 2, [0], **SMALL), tmp_path / method, progress=False)
         ck = torch.load(tmp_path / method / "checkpoint.pt", weights_only=True)

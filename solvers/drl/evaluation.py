@@ -24,7 +24,7 @@ from .agent import Agent
 from .common import make_generators, resolve_dtype
 from .spec import TrainSpec, make_env
 
-__all__ = ["evaluate", "evaluate_weights", "rollout", "eval_gens", "mean_rows", "EpisodeStats", "to_torch"]
+__all__ = ["evaluate", "evaluate_weights", "rollout", "eval_gens", "mean_rows", "EpisodeStats", "EpisodeLosses", "to_torch"]
 
 EVAL_NOISE = 49979687  # the actors' noise in the evaluation after `done` episodes: seed_k + EVAL_NOISE + done
 ROLLOUT_NOISE = 7  # the actors' noise in a rollout: seed_k + ROLLOUT_NOISE
@@ -150,3 +150,21 @@ def rollout(agent: Agent, spec: TrainSpec, seeds: Sequence[int] | None = None,
     res = {k: np.array(v) for k, v in out.items()}
     res["start"] = info0["position"]
     return res
+
+
+class EpisodeLosses:
+    """The per-agent losses (K,) of an episode's gradient steps, summed on the device."""
+
+    def __init__(self, spec: TrainSpec):
+        dt = resolve_dtype(spec.dtype)
+        self.sums = {k: torch.zeros(spec.K, dtype=dt, device=spec.device) for k in ("critic_loss", "actor_loss")}
+        self.n = 0
+
+    def add(self, res: dict[str, torch.Tensor]) -> None:
+        for k, v in self.sums.items():
+            v += res[k]
+        self.n += 1
+
+    def means(self) -> dict[str, np.ndarray]:
+        """Per agent, the mean over the episode's gradient steps (0 without any)."""
+        return {k: (v / max(self.n, 1)).cpu().numpy() for k, v in self.sums.items()}

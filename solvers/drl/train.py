@@ -10,9 +10,7 @@ always) the actions come from `RandomAgent`.
 A run resumes from its checkpoint when the spec matches, so a killed job loses at most
 ``checkpoint_every`` episodes and ends with exactly the numbers and files of an uninterrupted one
 (a save writes the CSVs first and the checkpoint last; a start rewrites the CSVs from the checkpoint:
-`solvers.drl.checkpoint`). The checkpoint also carries the training wall-clock time so far, summed over
-the processes that resumed the run, which `train` returns as ``elapsed_s``: a resumed job's whole cost,
-not only its last part. Ctrl-C finishes the episode it is in, saves there and raises `Interrupted`
+`solvers.drl.checkpoint`; it also carries the training time so far, over every resume). Ctrl-C finishes the episode it is in, saves there and raises `Interrupted`
 (a KeyboardInterrupt naming the episode); a second Ctrl-C stops at once. The rows `train` returns are
 the checkpoint's, equal to eval.csv and episodes.csv once it returns: read the eval curve from them.
 
@@ -36,7 +34,7 @@ from solvers import conventions
 from .agent import RandomAgent, make_agent
 from .checkpoint import CheckpointError, RunDir, RunState, load_agent, write_csv
 from .common import make_generators, resolve_dtype
-from .evaluation import EpisodeStats, eval_gens, evaluate, evaluate_weights, mean_rows, rollout, to_torch
+from .evaluation import EpisodeLosses, EpisodeStats, eval_gens, evaluate, evaluate_weights, mean_rows, rollout, to_torch
 from .interrupt import Interrupted, deferred_interrupt
 from .replay import ReplayBuffer, ReplayConfig
 from .spec import CONDITIONING, TrainSpec, make_env, make_spec
@@ -59,11 +57,9 @@ class TrainingDiverged(RuntimeError):
 
 def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool = True,
           on_episode: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Train (or resume) the job; returns {"episodes": rows, "eval": rows, "out": path, "elapsed_s":
-    seconds, "elapsed_before_s": seconds}: ``elapsed_s`` is the training wall-clock time of this call
-    plus that of the earlier calls whose checkpoint it resumed (`RunState.elapsed`), of which
-    ``elapsed_before_s`` is theirs, as the checkpoint held it (0 on a fresh start, and for a checkpoint
-    that predates it).
+    """Train (or resume) the job; returns {"episodes": rows, "eval": rows, "out": path, "elapsed_s",
+    "elapsed_before_s"}: the training seconds of this call and of the calls it resumed (the job's whole
+    cost), and of those alone (0 on a fresh start or from a checkpoint that predates the field).
 
     ``on_episode(done)`` is called after each finished episode (and its checkpoint, if one is due)."""
     started = time.perf_counter()  # this process's part of the run's cost starts here
@@ -85,7 +81,7 @@ def train(spec: TrainSpec, out: str | Path, progress: bool = True, resume: bool 
         for ep in range(run.episode, spec.episodes):
             if ep > 0:  # the first episode starts from the seeded reset of `_start`
                 run.obs, _ = run.env.reset()
-            stats, losses = EpisodeStats(spec.K), _Losses(spec)
+            stats, losses = EpisodeStats(spec.K), EpisodeLosses(spec)
             for t in range(T):
                 _collect(spec, run, stats)
                 _learn(spec, run, losses, u=t + 1, U=T)
@@ -140,7 +136,7 @@ def _collect(spec: TrainSpec, run: RunState, stats: EpisodeStats) -> None:
     run.obs = obs2
 
 
-def _learn(spec: TrainSpec, run: RunState, losses: _Losses, u: int, U: int) -> None:
+def _learn(spec: TrainSpec, run: RunState, losses: EpisodeLosses, u: int, U: int) -> None:
     """``hp.updates_per_step`` gradient steps, once learning has started and the buffer holds a batch.
     `u` of `U` is the slot within the episode (RPER's window), steps / total the training progress."""
     hp = spec.hp
@@ -155,25 +151,7 @@ def _learn(spec: TrainSpec, run: RunState, losses: _Losses, u: int, U: int) -> N
         losses.add(res)
 
 
-class _Losses:
-    """The per-agent losses (K,) of an episode's gradient steps, summed on the device."""
-
-    def __init__(self, spec: TrainSpec):
-        dt = resolve_dtype(spec.dtype)
-        self.sums = {k: torch.zeros(spec.K, dtype=dt, device=spec.device) for k in ("critic_loss", "actor_loss")}
-        self.n = 0
-
-    def add(self, res: dict[str, torch.Tensor]) -> None:
-        for k, v in self.sums.items():
-            v += res[k]
-        self.n += 1
-
-    def means(self) -> dict[str, np.ndarray]:
-        """Per agent, the mean over the episode's gradient steps (0 without any)."""
-        return {k: (v / max(self.n, 1)).cpu().numpy() for k, v in self.sums.items()}
-
-
-def _episode_rows(spec: TrainSpec, run_dir: RunDir, ep: int, stats: EpisodeStats, losses: _Losses) -> list[dict]:
+def _episode_rows(spec: TrainSpec, run_dir: RunDir, ep: int, stats: EpisodeStats, losses: EpisodeLosses) -> list[dict]:
     """The episodes.csv rows of episode `ep`; TrainingDiverged if an agent's loss is not finite."""
     m = losses.means()
     cl, al = m["critic_loss"], m["actor_loss"]
