@@ -27,7 +27,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
 
-__all__ = ["atomic_write", "atomic_write_text", "clean_orphans", "fault_point", "StorageError", "KILL_ENV",
+__all__ = ["atomic_write", "atomic_write_text", "check_writable", "clean_orphans", "fault_point", "StorageError", "KILL_ENV",
            "FILE_MODE"]
 
 KILL_ENV = "MOISAC_KILL_AT"
@@ -176,6 +176,14 @@ def atomic_write(path: str | Path, data: bytes | Callable[[BinaryIO], object]) -
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write(path, text.encode())
+
+
+def check_writable(path: str | Path) -> None:
+    """StorageError now, before any work, when `path` cannot be written because a regular file stands
+    where one of its folders must be (the check `atomic_write` would fail at, made up front)."""
+    err = _not_a_directory(Path(path).parent)
+    if err is not None:
+        raise StorageError(Path(path), err)
 
 
 def _not_a_directory(folder: str | Path) -> NotADirectoryError | None:

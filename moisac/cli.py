@@ -142,6 +142,10 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
         raise ConfigError("--episodes", args.episodes, "an integer >= 1")
     if args.beam_gap < 0:
         raise ConfigError("--beam-gap", args.beam_gap, "an integer >= 0")
+    if args.json:  # refused before the diagnosis is computed and printed
+        from .atomic import check_writable
+
+        check_writable(args.json)
     try:
         spec, agent = api.load_run(args.run_dir, device=args.device)
     except api.CheckpointError as e:

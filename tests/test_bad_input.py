@@ -214,3 +214,12 @@ def test_a_corrupt_checkpoint_suggests_no_resume(ws, tmp_path, capsys):
         (run / "checkpoint.pt").write_bytes(garbage)
         err = refused(argv, tmp_path, capsys)
         assert f"{run / 'checkpoint.pt'}: cannot be read" in err and "--no-resume" in err, err
+
+
+@pytest.mark.parametrize("argv", [["study", "table", "{study}", "--cache", "{cache}", "--csv", "{file}/t.csv"],
+                                  ["diagnose", "{run}", "--episodes", "1", "--json", "{file}/d.json"]])
+def test_an_output_path_that_cannot_be_written_is_refused_before_any_output(argv, ws, capsys):
+    """The table or the diagnosis is not printed first and then refused: the path is checked up front."""
+    code = main([a.format(**ws) for a in argv])
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and "is not a directory" in err, (out, err)

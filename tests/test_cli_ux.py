@@ -250,3 +250,17 @@ def test_docs_table_names_these_tests():
         assert re.search(rf"^def {test}\(", src, re.M), f"{module}::{test}"
     here = set(re.findall(r"^def (test_\w+)\(", Path(__file__).read_text(), re.M))
     assert here <= {t for m, t in named if m == "test_cli_ux"} | {"test_docs_table_names_these_tests"}
+
+
+def test_reproduce_draws_no_partial_figure_when_a_job_failed(capsys, studies, monkeypatch, tmp_path):
+    """A study whose run had a failed job is not drawn (exit 1, one line saying so), as `study plot`
+    refuses a partial study without --allow-partial."""
+    from moisac.runner import cli as rcli
+    from moisac.runner import plots
+
+    drawn = []
+    monkeypatch.setattr(rcli, "_run_one", lambda spec, cache, args, jobs=None: 1)
+    monkeypatch.setattr(plots, "plot_study", lambda *a, **k: drawn.append(a) or [])
+    code, out, err = cli(capsys, "reproduce", "--only", "tiny", "--cache", str(tmp_path / "c"),
+                         "--out", str(tmp_path / "figs"), "--quiet")
+    assert code == 1 and drawn == [] and "not drawn, a job failed" in err, (out, err)

@@ -557,6 +557,10 @@ def _cmd_table(args) -> int:
     from .study import plan_study
 
     spec = _spec(args)
+    if args.csv:  # a --csv that cannot be written is refused before the table is printed
+        from moisac.atomic import check_writable
+
+        check_writable(args.csv)
     p = plan_study(spec, args.cache)
     if args.eval_curve and not spec.run.get("eval_every"):
         raise ConfigError("run.eval_every", spec.run.get("eval_every"), "an integer > 0 for --eval-curve (this "
@@ -628,7 +632,12 @@ def _cmd_reproduce(args) -> int:
     outer = tqdm(specs, desc="studies", unit="study", disable=args.quiet, file=sys.stderr, position=0)
     for spec in outer:
         outer.set_postfix_str(spec.name)
-        rc = max(rc, _run_one(spec, Path(args.cache) / spec.name, args))
+        one = _run_one(spec, Path(args.cache) / spec.name, args)
+        rc = max(rc, one)
+        if one:  # a job failed: no partial figure (as `study plot` without --allow-partial)
+            print(f"moisac: {spec.name} [{spec.profile}]: not drawn, a job failed; rerun `moisac reproduce` to "
+                  f"compute what is missing", file=sys.stderr)
+            continue
         try:
             for path in plot_study(spec, Path(args.cache) / spec.name, args.out):
                 print(path)
