@@ -239,6 +239,8 @@ def _add_solvers(sub: argparse._SubParsersAction) -> None:
                                       "against random and ao-hover (LoS), side by side")
     lr.add_argument("--methods", default="ddpg,sac,gdmddpg", help="comma-separated DRL methods (default ddpg,sac,gdmddpg)")
     lr.add_argument("--seeds", type=int, default=2, help="agents (seeds 0..N-1) per method (default 2)")
+    lr.add_argument("--first-seed", type=_int_at_least(0), default=0,
+                    help="seeds FIRST..FIRST+N-1 instead (more seeds of an earlier run, default 0)")
     lr.add_argument("--slots", type=int, default=None,
                     help="training slots per agent (default: the converge profile's 200000)")
     lr.add_argument("--horizon", type=int, default=100, help="slots per episode T (default 100)")
@@ -285,7 +287,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     budget = {"slots": args.slots} if args.slots else {}  # default: the converge profile's
     _call("learn", methods, args.seeds, horizon=args.horizon, eval_episodes=args.eval_episodes,
-          hp=parse_overrides(args.hp), out=args.out, workers=args.workers, eval_every=args.eval_every, **budget)
+          hp=parse_overrides(args.hp), out=args.out, workers=args.workers, eval_every=args.eval_every,
+          first_seed=args.first_seed, **budget)
     return 0
 
 

@@ -64,8 +64,9 @@ def _measure(name: str, knowledge: str, sc, seed_list: tuple[int, ...], episodes
 
 def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon: int = 100,
         eval_episodes: int = 5, hp: dict | None = None, out: str | None = None, device: str = "cpu",
-        workers: int = 1, eval_every: int = 0) -> list[str]:
+        workers: int = 1, eval_every: int = 0, first_seed: int = 0) -> list[str]:
     """Train and evaluate each method; print and return the lines (see the module docstring).
+    Seeds ``first_seed .. first_seed + seeds - 1`` (each seed has its own evaluation episodes).
 
     hp: overrides merged over `CONVERGE_HP`; workers: methods trained at once, in separate processes;
     eval_every: also evaluate every that many episodes (the run's eval.csv curve; 0: only at the end)."""
@@ -73,7 +74,7 @@ def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon
 
     sc = Scenario().with_overrides({"horizon.slots": int(horizon)})
     episodes = max(1, int(slots) // int(horizon))
-    seed_list = tuple(range(int(seeds)))
+    seed_list = tuple(range(int(first_seed), int(first_seed) + int(seeds)))
     hp = {**CONVERGE_HP, **(hp or {})}
     root = Path(out) if out else Path(tempfile.mkdtemp(prefix="moisac-learn-"))
     print(f"bench learn: default scenario, T = {horizon}, {episodes} episodes ({episodes * horizon} training slots) "
