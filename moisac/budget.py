@@ -23,7 +23,7 @@ from typing import Any, Callable, Mapping
 
 from .scenario import ConfigError, Scenario
 
-__all__ = ["MAX_RUNS", "Estimate", "check", "check_runs", "machine_memory", "parse_size", "format_bytes",
+__all__ = ["MAX_RUNS", "Estimate", "check", "memory_limit", "check_runs", "machine_memory", "parse_size", "format_bytes",
            "environment_bytes"]
 
 MAX_RUNS = 100_000  # runs in one study (each is a directory of files in the cache): --max-runs
@@ -96,7 +96,8 @@ class Estimate:
         return name
 
 
-def _limit(max_memory: int | None) -> tuple[float | None, str]:
+def memory_limit(max_memory: int | None = None) -> tuple[float | None, str]:
+    """(the limit in bytes, how it was set): `max_memory`, else `HEADROOM` of this machine (None: unknown)."""
     if max_memory is not None:
         return float(max_memory), f"--max-memory {format_bytes(max_memory)}"
     have = machine_memory()
@@ -108,7 +109,7 @@ def _limit(max_memory: int | None) -> tuple[float | None, str]:
 def check(est: Estimate, max_memory: int | None = None) -> float:
     """The estimate's total in bytes; ConfigError naming its driver when it is over the limit."""
     total = est.total()
-    limit, says = _limit(max_memory)
+    limit, says = memory_limit(max_memory)
     if limit is None or total <= limit:
         return total
     parts = est.parts(dict(est.inputs))

@@ -114,7 +114,7 @@ def memory_estimate(name: str, scenario, K: int, episodes: int, hp: dict[str, An
 
     m = method(name)
     hp = dict(hp or {})
-    if m.family == "drl" or (m.trains and m.options is HP):
+    if m.family == "drl":
         from .drl.budget import estimate
         from .drl.common import HParams
 

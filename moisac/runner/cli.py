@@ -249,8 +249,7 @@ def preflight(spec, plans, workers: int, max_memory: int | None = None) -> float
         except ConfigError as e:
             raise e.with_source(src) from None
     peak = sum(sorted(totals, reverse=True)[:workers])
-    limit = max_memory if max_memory is not None else (
-        budget.HEADROOM * budget.machine_memory() if budget.machine_memory() else None)
+    limit = budget.memory_limit(max_memory)[0]
     if limit is not None and peak > limit and workers > 1:
         raise ConfigError("--workers", workers, f"as many jobs side by side as fit in memory: the {workers} largest "
                                                 f"of {spec.name} need about {budget.format_bytes(peak)} together, "

@@ -38,23 +38,20 @@ def _count(method: str, hp: HParams, shape: tuple[int, int, int], action_mode: s
     from .agent import make_agent
     from .spec import make_spec
 
-    M, N, L = shape
-    sc = Scenario().with_overrides({"bs.antennas": M, "irs.lx": L, "irs.ly": 1,
-                                    "users.positions": _positions(N)})
+    sc = _shaped(*shape)
     spec = dataclasses.replace(make_spec(method, 1, [0], scenario=sc, preset={}), hp=hp, action_mode=action_mode)
     act_dim = sc.action_dim if action_mode == "full" else 2
     with torch.random.fork_rng(devices=[]):
         agent = make_agent(spec, sc.obs_dim, act_dim, compiled=False)
-    seen: dict[int, bool] = {}
+    seen: dict[int, tuple[int, bool]] = {}  # storage -> (weights, trained): targets and frozen views once
     for v in vars(agent).values():
         tensors = (list(v.parameters()) if isinstance(v, torch.nn.Module)
                    else [v] if isinstance(v, torch.nn.Parameter) else [])
         for p in tensors:
-            key = p.untyped_storage().data_ptr()
-            seen[key] = seen.get(key, False) or p.requires_grad
-            seen.setdefault(("n", key), p.numel())  # type: ignore[arg-type]
-    total = sum(n for k, n in seen.items() if isinstance(k, tuple))
-    trained = sum(seen[("n", k)] for k, g in seen.items() if not isinstance(k, tuple) and g)  # type: ignore[index]
+            n, g = seen.get(p.untyped_storage().data_ptr(), (p.numel(), False))
+            seen[p.untyped_storage().data_ptr()] = (n, g or p.requires_grad)
+    total = sum(n for n, _ in seen.values())
+    trained = sum(n for n, g in seen.values() if g)
     return total, trained
 
 
@@ -82,19 +79,15 @@ def memory_parts(method: str, hp: HParams, scenario: Scenario, K: int, episodes:
     act = scenario.action_dim if action_mode == "full" else 2
     obs = scenario.obs_dim + 3  # + zeta, for a weight-conditioned agent
     out: dict[str, float] = {}
-    if method != "random":
+    if method != "random":  # the random method has no networks, buffer or gradient steps
         allw, trained = parameters(method, hp, scenario, action_mode)
         out["networks and optimiser state"] = K * item * (allw + 3 * trained)
-    else:
-        trained = 0.0
-    out["replay buffers"] = (K * float(hp.buffer_size) * (item * (2 * obs + act + 4) + 8)
-                             if method != "random" else 0.0)
-    G = hp.diffusion_steps if hp.actor == "diffusion" else 1
-    M, N, L = scenario.M, scenario.N, scenario.L
-    chan = 2 * (N * M + N * L + L * M) if hp.beam_head == "channel" else 0
-    per_sample = (G + 1) * (4 * hp.hidden + 3 * act) + 12 * hp.hidden + 8 * chan + 4 * (obs + act)
-    out["gradient-step batches"] = (3.0 * K * hp.batch_size * per_sample * item * max(1, hp.n_step)
-                                    if method != "random" else 0.0)
+        out["replay buffers"] = K * float(hp.buffer_size) * (item * (2 * obs + act + 4) + 8)
+        G = hp.diffusion_steps if hp.actor == "diffusion" else 1
+        M, N, L = scenario.M, scenario.N, scenario.L
+        chan = 2 * (N * M + N * L + L * M) if hp.beam_head == "channel" else 0
+        per_sample = (G + 1) * (4 * hp.hidden + 3 * act) + 12 * hp.hidden + 8 * chan + 4 * (obs + act)
+        out["gradient-step batches"] = 3.0 * K * hp.batch_size * per_sample * item * max(1, hp.n_step)
     out["episode rows"] = 2.0 * K * episodes * ROW_BYTES  # episodes.csv and at most as many eval.csv rows
     out["environment"] = environment_bytes(scenario, K)
     return out
@@ -127,9 +120,11 @@ def estimate(method: str, hp: HParams, scenario: Scenario, K: int, episodes: int
     return Estimate(inputs, defaults, parts, what)
 
 
-def _positions(N: int) -> list[list[float]]:
-    """N distinct user positions inside the default area (only their number matters here)."""
-    return [[float(i % 200), float(i // 200), 0.0] for i in range(N)]
+def _shaped(M: int, N: int, L: int) -> Scenario:
+    """A valid scenario with M antennas, N users (distinct positions inside the default area) and an
+    L x 1 IRS: only its sizes matter here."""
+    return Scenario().with_overrides({"bs.antennas": M, "irs.lx": L, "irs.ly": 1,
+                                      "users.positions": [[float(i % 200), float(i // 200), 0.0] for i in range(N)]})
 
 
 def _reset(scenario: Scenario, fields: list[str], base: Scenario) -> Scenario:
@@ -140,9 +135,6 @@ def _reset(scenario: Scenario, fields: list[str], base: Scenario) -> Scenario:
             M = base.M
         elif f.endswith(("irs.lx", "irs.ly")):
             L = base.L
-        elif f.startswith("users") or ".users." in f or f.endswith("users.positions"):
+        elif "users." in f:
             N = base.N
-    if (M, N, L) == (scenario.M, scenario.N, scenario.L):
-        return scenario
-    return Scenario().with_overrides({"bs.antennas": M, "irs.lx": L, "irs.ly": 1,
-                                      "users.positions": _positions(N)})
+    return scenario if (M, N, L) == (scenario.M, scenario.N, scenario.L) else _shaped(M, N, L)
