@@ -8,7 +8,7 @@ Each RUN_DIR holds the spec.json and eval.csv that `moisac train` writes. A lear
 the mean over its seeds (each seed: the mean of its greedy evaluation episodes) against training slots
 (episode x T), with a 95% Student-t band over seeds; a --ref run (a method that does not train, or
 any run) is a horizontal line at the mean of its last evaluation. Panels: sum rate, beampattern gain
-(dB), return. Colours, labels and line styles come from `solvers.api.REGISTRY`, as in the study
+(dB), return (``--panels`` picks others of eval.csv's columns, as rate,gain_db,energy,return). Colours, labels and line styles come from `solvers.api.REGISTRY`, as in the study
 figures (`moisac.runner.plots`).
 """
 
@@ -48,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", type=Path, help="`moisac train` run directories (spec.json, eval.csv)")
     p.add_argument("--ref", action="append", type=Path, default=[], help="reference run: a horizontal line")
     p.add_argument("--out", type=Path, required=True, help="output path without suffix (.png and .pdf)")
+    p.add_argument("--panels", default=",".join(PANELS),
+                   help=f"comma-separated eval.csv columns, one panel each (default {','.join(PANELS)})")
     a = p.parse_args(argv)
     for d in [*a.runs, *a.ref]:
         for f in ("spec.json", "eval.csv"):
@@ -55,9 +57,16 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"plot_train_runs: {d}: no {f}", file=sys.stderr)
                 return 2
     runs, refs = [_load(d) for d in a.runs], [_load(d) for d in a.ref]
+    panels = [c.strip() for c in a.panels.split(",") if c.strip()]
+    bad = [c for c in panels if any(c not in df.columns for _, _, df in runs + refs)]
+    if not panels or bad:
+        print(f"plot_train_runs: --panels: {bad[0] if bad else a.panels!r}: expected eval.csv columns such as "
+              f"{','.join(PANELS)},energy,penalties", file=sys.stderr)
+        return 2
     plt = _rc()
-    fig, axes = plt.subplots(1, len(PANELS), figsize=(WIDTHS["double"], 2.2))
-    for ax, m in zip(axes, PANELS):
+    fig, axes = plt.subplots(1, len(panels), figsize=(WIDTHS["double"], 2.2), squeeze=False)
+    axes = axes[0]
+    for ax, m in zip(axes, panels):
         shown: list[float] = []  # the means and reference lines: the axis limits (a 3-seed band can be wide)
         for method, T, df in runs:
             rec = api.method(method)

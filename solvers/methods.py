@@ -56,6 +56,10 @@ for _m in [
          "W, theta with LoS knowledge"),
     _drl("gdmddpg-cond", "GDMDDPG-cond.", "#ff1493", "weight-conditioned GDMDDPG: one agent per seed answers "
          "every zeta"),
+    _drl("ddpg-paper", "DDPG (paper cfg.)", "#6baed6", "DDPG in the paper's configuration: one critic on the raw "
+         "action, tanh actor, 256 wide, batch 128 (none of the project's fixes)", marker="s"),
+    _drl("gdmddpg-paper", "GDMDDPG (paper cfg.)", "#fc9272", "GDMDDPG in the paper's configuration: one critic on "
+         "the raw action, Eq. 39's tanh(eps), the literal chain, 256 wide, batch 128", marker="s"),
     Method("ao-hover", "convex", "AO-hover", "#17becf", _convex.solve, marker="^", linestyle="--",
            help="per-slot AO beamforming, flying to the best hover point", knowledge=True, extra={"flight": "hover"},
            code=_CONVEX_CODE),

@@ -94,7 +94,7 @@ def test_eq39_equals_eq37_with_eq38_when_nothing_is_clipped():
 
 def test_presets_are_the_papers_methods():
     assert set(PRESETS) == {"ddpg", "sac", "gdm-ddpg", "gdm-ddpg+np", "gdmddpg", "comm-only", "sens-only", "random",
-                            "hybrid-sac", "hybrid-gdmddpg", "gdmddpg-cond"}
+                            "hybrid-sac", "hybrid-gdmddpg", "gdmddpg-cond", "ddpg-paper", "gdmddpg-paper"}
     assert preset("ddpg")["hp"] == {"algo": "gdmddpg", "actor": "mlp", "exploration_noise": True, "replay": "uniform",
                                     "beam_head": "channel"}
     assert preset("gdmddpg")["hp"]["replay"] == "rper" and preset("gdm-ddpg")["hp"]["exploration_noise"] is False
@@ -105,7 +105,7 @@ def test_presets_are_the_papers_methods():
     heads = {m: make_spec(m, 1, [0]).hp.beam_head for m in PRESETS if m != "random"}
     assert heads == {"ddpg": "channel", "gdm-ddpg": "channel", "gdm-ddpg+np": "channel", "gdmddpg": "channel",
                      "comm-only": "channel", "sens-only": "channel", "gdmddpg-cond": "channel", "sac": "channel",
-                     "hybrid-sac": "mlp", "hybrid-gdmddpg": "mlp"}
+                     "hybrid-sac": "mlp", "hybrid-gdmddpg": "mlp", "ddpg-paper": "mlp", "gdmddpg-paper": "mlp"}
     with pytest.raises(KeyError):
         preset("td3")
 

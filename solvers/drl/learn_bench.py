@@ -13,7 +13,8 @@ implies about the channel) are measured in the same run, on the same episodes.
 
 The defaults are the converge profile's (``studies/profiles.toml [converge]``): `CONVERGE_SLOTS`
 training slots of T = 100 per agent and its hyperparameters `CONVERGE_HP` (networks 64 wide, batch 64;
-``hp`` is merged over them). On a 2-core CPU that is hours per method, so ``--slots`` sets a smaller
+``hp`` is merged over them). A preset that sets those sizes itself keeps its own (``ddpg-paper`` and
+``gdmddpg-paper``: the paper's 256 wide, batch 128). On a 2-core CPU that is hours per method, so ``--slots`` sets a smaller
 budget and ``workers`` trains the methods in that many processes at once (the lines are printed in the
 same order either way; each job is the same, so the numbers do not depend on ``workers``). With ``out``
 kept, a killed run resumes from its checkpoints. Nothing here asserts anything: it prints what it measures.
@@ -62,6 +63,15 @@ def _measure(name: str, knowledge: str, sc, seed_list: tuple[int, ...], episodes
     return res.eval, sat, time.perf_counter() - t0
 
 
+def _method_hp(name: str, given: dict) -> dict:
+    """A method's hp: `CONVERGE_HP` under what its preset sets itself (the paper presets fix their own
+    network sizes, `solvers.drl.presets.PAPER_SIZES`), then the caller's ``hp`` over both."""
+    from solvers import api
+
+    own = api.method(name).settings or {}
+    return {**{k: v for k, v in CONVERGE_HP.items() if k not in own}, **given}
+
+
 def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon: int = 100,
         eval_episodes: int = 5, hp: dict | None = None, out: str | None = None, device: str = "cpu",
         workers: int = 1, eval_every: int = 0, first_seed: int = 0) -> list[str]:
@@ -75,14 +85,15 @@ def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon
     sc = Scenario().with_overrides({"horizon.slots": int(horizon)})
     episodes = max(1, int(slots) // int(horizon))
     seed_list = tuple(range(int(first_seed), int(first_seed) + int(seeds)))
-    hp = {**CONVERGE_HP, **(hp or {})}
+    hp_given = dict(hp or {})
+    hp = {**CONVERGE_HP, **hp_given}
     root = Path(out) if out else Path(tempfile.mkdtemp(prefix="moisac-learn-"))
     print(f"bench learn: default scenario, T = {horizon}, {episodes} episodes ({episodes * horizon} training slots) "
           f"per agent, {len(seed_list)} seeds, {eval_episodes} evaluation episodes per seed, hp {hp}, "
           f"{workers} worker(s); runs in {root}", flush=True)
     todo = [("random", "full"), ("ao-hover", "los"), *[(m, "full") for m in methods]]
-    args = [(name, knowledge, sc, seed_list, episodes, hp, eval_episodes, eval_every, root / name, device)
-            for name, knowledge in todo]
+    args = [(name, knowledge, sc, seed_list, episodes, _method_hp(name, hp_given), eval_episodes, eval_every,
+             root / name, device) for name, knowledge in todo]
     if workers > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
