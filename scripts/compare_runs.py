@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -71,8 +72,10 @@ def versus(a: pd.DataFrame, b: pd.DataFrame) -> list[str]:
             ddb = a["gain_db"].mean() - b["gain_db"].mean()
         else:
             xa, xb = a[claim].to_numpy(), b[claim].to_numpy()
-        res = stats.ttest_ind(xa, xb, equal_var=False)
-        lo, hi = res.confidence_interval(0.95)
+        with warnings.catch_warnings():  # a run whose seeds agree exactly (hovering: one energy) warns
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = stats.ttest_ind(xa, xb, equal_var=False)
+            lo, hi = res.confidence_interval(0.95)
         ref = xb.mean()
         d, lo, hi = (xa.mean() - ref) / ref, lo / ref, hi / ref
         if (lo > 0 and side > 0) or (hi < 0 and side < 0):

@@ -89,3 +89,18 @@ def test_claim_verdicts_follow_the_welch_interval():
     assert "outside it" in lines[0]  # +50% is not inside [+9x%, +10x%]
     assert lines[1].startswith("- gain:") and lines[1].endswith("**inside the CIs**")
     assert lines[2].startswith("- energy: +13.") and lines[2].endswith("**does not hold**")
+
+
+def test_the_committed_paper_config_table_is_the_committed_runs():
+    """docs/results/paper_config.md's 50,000-slot rows are what `scripts/compare_runs.py` makes of the
+    committed runs (paper_figs/paper_config_runs/*_50k: spec.json and eval.csv)."""
+    cmp = _compare()
+    runs = ROOT / "paper_figs" / "paper_config_runs"
+    page = (ROOT / "docs" / "results" / "paper_config.md").read_text()
+    for name in ("ddpg-paper_50k", "gdmddpg-paper_50k", "ddpg_50k", "gdmddpg_50k"):
+        df = cmp.final(runs / name)
+        assert len(df) == 5 and df["slots"].iloc[0] == 50_000
+        assert cmp.row(df) + " " in page, name  # the page adds the saturation column after it
+    for line in cmp.versus(cmp.final(runs / "gdmddpg-paper_50k"), cmp.final(runs / "ddpg-paper_50k")):
+        claim, rest = line[2:].split(": ", 1)
+        assert rest.split(",")[0].split(" (")[0] in page, line  # each relative difference is on the page

@@ -92,6 +92,9 @@ def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon
           f"per agent, {len(seed_list)} seeds, {eval_episodes} evaluation episodes per seed, hp {hp}, "
           f"{workers} worker(s); runs in {root}", flush=True)
     todo = [("random", "full"), ("ao-hover", "los"), *[(m, "full") for m in methods]]
+    for m in methods:
+        if (own := _method_hp(m, hp_given)) != hp:
+            print(f"  {m}: hp {own} over its preset (the preset sets its own network sizes)", flush=True)
     args = [(name, knowledge, sc, seed_list, episodes, _method_hp(name, hp_given), eval_episodes, eval_every,
              root / name, device) for name, knowledge in todo]
     if workers > 1:
