@@ -1,5 +1,5 @@
-"""The `moisac` command line. Verbs: `demo`, `train`, `diagnose`, `study list|run|status|plot|table`,
-`reproduce`; `moisac --version`.
+"""The `moisac` command line. Verbs: `demo`, `train`, `diagnose`, `export`, `rollout` (`moisac.policy_cli`),
+`study list|run|status|plot|table`, `reproduce`; `moisac --version`.
 
 Bad input (an unknown scenario field, an impossible value) is reported in one line naming the field,
 with exit status 2 and no traceback. Ctrl-C prints one line ("interrupted at episode N; rerun the same
@@ -413,8 +413,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--device", default=None, help="torch device to load the run on (default: the run's own)")
     g.set_defaults(func=_cmd_diagnose)
 
+    from .policy_cli import add_parsers as add_policy_parsers  # export and rollout
     from .runner.cli import add_parsers  # the study and reproduce verbs
 
+    add_policy_parsers(sub)
     add_parsers(sub)
     _mark_leaves(p)
     return p

@@ -8,7 +8,8 @@
   (`eval_seed`, `METRICS`, `EVAL_FIELDS`, `EPISODE_FIELDS`, `OBJECTIVES`);
 * the method table (`solvers.methods`, imported here, so `REGISTRY` is full): `describe_methods`;
 * the family adapters (`solvers.adapters`): `episodic`, `policy_episode`;
-* what the CLI needs beyond `run` (below): `hp_docs`, `hp_help`, `load_run`, `diagnose`,
+* what the CLI needs beyond `run` (below): `hp_docs`, `hp_help`, `load_run`, `export_policy`,
+  `load_policy`, `evaluate_policy`, `diagnose`,
   `format_diagnosis`, `benchmark`, `check_device`, and names forwarded to the solvers on first use
   (`weights`, `hypervolume`, `expected_utility`, `non_dominated`, `best_for_weight`, `CheckpointError`,
   `TrainingDiverged`).
@@ -40,7 +41,8 @@ describe_methods = _methods.describe_methods
 __all__ = ["REGISTRY", "Method", "Options", "PerAgent", "HP", "REFERENCE_OPTIONS", "BATCHING", "register", "method",
            "methods", "family", "conditioned", "channel_knowledge", "units", "Job", "Result", "InvalidResult", "run",
            "validate", "episodic", "Episode", "policy", "policy_episode", "Solve", "Policy",
-           "describe_methods", "FAMILY_HELP", "hp_docs", "hp_help", "load_run", "diagnose", "format_diagnosis",
+           "describe_methods", "FAMILY_HELP", "hp_docs", "hp_help", "load_run", "export_policy", "load_policy",
+           "evaluate_policy", "diagnose", "format_diagnosis",
            "benchmark", "check_device",
            "eval_seed", "EVAL_SEED_BASE", "METRICS", "EVAL_FIELDS", "EPISODE_FIELDS", "OBJECTIVES", "CORE_CODE",
            "METHODS", "REFERENCE", "weights", "hypervolume", "expected_utility", "non_dominated", "best_for_weight",
@@ -85,6 +87,37 @@ def load_run(run_dir: str | Path, device: str | None = None):
     from .drl.train import load_agent
 
     return load_agent(run_dir, device=device)
+
+
+def export_policy(run_dir: str | Path, out: str | Path) -> dict[str, Any]:
+    """Write a trained run's policy (its actors and spec, no critics, optimisers or replay) to `out`
+    (`solvers.drl.export`); returns its header (format, method, K, seeds, episodes, bytes)."""
+    from .drl.export import export_policy as _export
+
+    return _export(run_dir, out)
+
+
+def load_policy(path: str | Path, device: str | None = None):
+    """(spec, agent) of a run directory or of an exported policy file (`solvers.drl.export.load_any`)."""
+    from .drl.export import load_any
+
+    return load_any(path, device=device)
+
+
+def evaluate_policy(spec, agent, episodes: int | None = None, zeta=None) -> list[dict[str, Any]]:
+    """One row per agent (seed): the mean over `episodes` greedy evaluation episodes (default: the
+    run's own ``eval_episodes``; the runner's evaluation episodes and the final evaluation's noise
+    streams, so a finished run's last eval.csv rows come back exactly) of return, rate, gain_db,
+    energy, penalties and the per-slot bounds. ``zeta`` (three weights): every agent evaluated with
+    reward.zeta = zeta (a weight-conditioned agent is shown it; the others' actions do not change, only
+    the return's weights)."""
+    from .drl import evaluation as ev
+
+    n = int(episodes if episodes is not None else spec.eval_episodes)
+    if zeta is not None:
+        return ev.evaluate_weights(agent, spec, [tuple(zeta)], n)
+    rows = ev.evaluate(agent, spec, n, ev.eval_gens(spec, spec.episodes))
+    return [{k: v for k, v in r.items() if k != "episode"} for r in ev.mean_rows(rows, spec.episodes, spec.K, spec.seeds)]
 
 
 def diagnose(spec, agent, episodes: int = 3, beam_gap_every: int = 0) -> dict[str, Any]:
