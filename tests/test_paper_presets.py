@@ -104,3 +104,20 @@ def test_the_committed_paper_config_table_is_the_committed_runs():
     for line in cmp.versus(cmp.final(runs / "gdmddpg-paper_50k"), cmp.final(runs / "ddpg-paper_50k")):
         claim, rest = line[2:].split(": ", 1)
         assert rest.split(",")[0].split(" (")[0] in page, line  # each relative difference is on the page
+
+
+@pytest.mark.parametrize("name", ["ddpg-paper_50k", "gdmddpg_50k"])
+def test_a_committed_policy_rolls_out_to_its_committed_evaluation(name):
+    """paper_figs/paper_config_runs/<run>/policy.pt (`moisac export`) evaluated on the runner's
+    evaluation episodes gives the run's last eval.csv rows: to float tolerance (the committed runs were
+    made on one machine's CPU kernels; a penalty slot must match exactly)."""
+    torch.set_num_threads(1)
+    run = ROOT / "paper_figs" / "paper_config_runs" / name
+    spec, agent = api.load_policy(run / "policy.pt")
+    assert spec.seeds == (0, 1, 2, 3, 4) and spec.episodes == 500
+    rows = api.evaluate_policy(spec, agent)
+    want = _compare().final(run)
+    for r, (_, w) in zip(rows, want.iterrows(), strict=True):
+        assert r["penalties"] == w["penalties"], (name, r["seed"])
+        for k in ("return", "rate", "gain_db", "energy"):
+            assert r[k] == pytest.approx(w[k], rel=1e-4, abs=1e-3), (name, r["seed"], k)

@@ -160,8 +160,10 @@ class RunDir:
         fault_point("train.after_checkpoint")
 
 
-def load_agent(out: str | Path, device: str | None = None) -> tuple[TrainSpec, Agent]:
-    """(spec, agent) of a trained run directory, ready for `rollout` and `evaluate`."""
+def load_agent(out: str | Path, device: str | None = None, training_path: bool = False) -> tuple[TrainSpec, Agent]:
+    """(spec, agent) of a trained run directory, ready for `rollout` and `evaluate`. ``training_path``:
+    act on the path the training ran (compiled for a long "auto" run, `agent.compiles`), so that its
+    evaluation comes back to the last bit; by default eager unless the run asked for "compiled"."""
     out = Path(out)
     try:
         d = json.loads((out / "spec.json").read_text())
@@ -173,7 +175,7 @@ def load_agent(out: str | Path, device: str | None = None) -> tuple[TrainSpec, A
     # A loaded agent acts eagerly unless the run asked for the compiled path: a rollout or an evaluation
     # of a few episodes does not pay for a compile (the same numbers to float rounding).
     agent = make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0],
-                       compiled=spec.hp.update == "compiled")
+                       compiled=None if training_path else spec.hp.update == "compiled")
     if agent.learns:
         agent.load_state_dict(ck["agent"])
     return spec, agent

@@ -10,8 +10,11 @@ export keeps that, in one file small enough to commit (`FORMAT`):
      "checkpoint_episode": the training episode it was exported at}
 
 `load_policy` rebuilds the agent from the spec (its critics freshly initialised and never used) and
-loads the actors, so `solvers.drl.evaluation.evaluate` on the loaded policy gives the run's own
-evaluation rows exactly, on the same evaluation episodes and noise streams (tested).
+loads the actors, acting on the path the training ran (compiled for a long run: `agent.compiles`; the
+first actions pay the compile, seconds), so `solvers.drl.evaluation.evaluate` on the loaded policy
+gives the run's own evaluation rows exactly, on the same evaluation episodes and noise streams
+(tested). On the other path the numbers agree to float rounding only, which a policy at a boundary
+can turn into a different penalty slot.
 """
 
 from __future__ import annotations
@@ -63,7 +66,7 @@ def load_policy(path: str | Path, device: str | None = None) -> tuple[TrainSpec,
         spec = TrainSpec.from_dict(d["spec"], device)
         env = make_env(spec)
         agent = make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0],
-                           compiled=False)
+                           compiled=None)  # the training's path (compiled for a long run): the same bits
         agent.actor.load_state_dict(d["actor"])
     except Exception as e:
         raise CheckpointError(f"{path}: the policy does not match its own spec ({type(e).__name__}: "
@@ -73,4 +76,4 @@ def load_policy(path: str | Path, device: str | None = None) -> tuple[TrainSpec,
 
 def load_any(path: str | Path, device: str | None = None) -> tuple[TrainSpec, Agent]:
     """A run directory (`load_agent`) or an exported policy file (`load_policy`)."""
-    return load_agent(path, device=device) if Path(path).is_dir() else load_policy(path, device=device)
+    return load_agent(path, device=device, training_path=True) if Path(path).is_dir() else load_policy(path, device=device)
