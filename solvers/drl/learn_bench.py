@@ -90,11 +90,27 @@ def run(methods: Sequence[str], seeds: int, slots: int = CONVERGE_SLOTS, horizon
     root = Path(out) if out else Path(tempfile.mkdtemp(prefix="moisac-learn-"))
     print(f"bench learn: default scenario, T = {horizon}, {episodes} episodes ({episodes * horizon} training slots) "
           f"per agent, {len(seed_list)} seeds, {eval_episodes} evaluation episodes per seed, hp {hp}, "
-          f"{workers} worker(s); runs in {root}", flush=True)
+          f"{workers} worker(s); runs in {root}{'' if out else ' (temporary: removed at the end; --out keeps them)'}",
+          flush=True)
+    try:
+        return _run(methods, root, sc, seed_list, episodes, hp, hp_given, eval_episodes, eval_every, device, workers)
+    finally:
+        if not out:  # a temporary folder cannot be resumed from: nothing to keep (checkpoints are 10s of MB)
+            import shutil
+
+            shutil.rmtree(root, ignore_errors=True)
+
+
+def _run(methods, root: Path, sc, seed_list, episodes: int, hp: dict, hp_given: dict, eval_episodes: int,
+         eval_every: int, device: str, workers: int) -> list[str]:
     todo = [("random", "full"), ("ao-hover", "los"), *[(m, "full") for m in methods]]
+    from solvers import api
+
     for m in methods:
-        if (own := _method_hp(m, hp_given)) != hp:
-            print(f"  {m}: hp {own} over its preset (the preset sets its own network sizes)", flush=True)
+        own = {k: v for k, v in (api.method(m).settings or {}).items() if k in CONVERGE_HP and k not in hp_given}
+        if own:
+            print(f"  {m}: its preset's own {', '.join(f'{k}={v}' for k, v in own.items())}, not the bench's default",
+                  flush=True)
     args = [(name, knowledge, sc, seed_list, episodes, _method_hp(name, hp_given), eval_episodes, eval_every,
              root / name, device) for name, knowledge in todo]
     if workers > 1:
