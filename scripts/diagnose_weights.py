@@ -2,7 +2,8 @@
 
     .venv/bin/python scripts/diagnose_weights.py RUN_DIR [--partitions 4] [--episodes 2] [--csv OUT]
 
-RUN_DIR is a `moisac train` run folder or a `moisac export` file. For each weight zeta of the sweep
+RUN_DIR is a `moisac train` run folder (not a `moisac export` file: an export keeps no critic to
+diagnose). For each weight zeta of the sweep
 (`solvers.pareto` das-dennis, 15 weights at 4 partitions) the agents are evaluated and diagnosed with
 reward.zeta = zeta (a weight-conditioned agent, `gdmddpg-cond`, is shown that weight; any other agent
 acts as it always does and only the scoring changes):
@@ -45,11 +46,15 @@ def per_weight(spec, agent, zetas, episodes: int) -> pd.DataFrame:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("run", type=Path, help="a run folder of `moisac train` or a file of `moisac export`")
+    p.add_argument("run", type=Path, help="a run folder of `moisac train` (spec.json, checkpoint.pt)")
     p.add_argument("--partitions", type=int, default=4, help="das-dennis partitions (4: 15 weights)")
     p.add_argument("--episodes", type=int, default=2, help="held-out episodes per agent for the critic (default 2)")
     p.add_argument("--csv", type=Path, default=None, help="also write the rows here")
     a = p.parse_args(argv)
+    if not a.run.is_dir():
+        print(f"diagnose_weights: {a.run}: expected a run folder of `moisac train` (an exported policy keeps no "
+              f"critic to diagnose)", file=sys.stderr)
+        return 2
     try:
         spec, agent = api.load_policy(a.run)
     except api.CheckpointError as e:
