@@ -39,6 +39,8 @@ def _count(method: str, hp: HParams, shape: tuple[int, int, int], action_mode: s
     from .spec import make_spec
 
     sc = _shaped(*shape)
+    # beam_weights = "zeta" adds no weight and needs a conditioned spec, which this unconditioned one is not
+    hp = dataclasses.replace(hp, beam_weights="learned")
     spec = dataclasses.replace(make_spec(method, 1, [0], scenario=sc, preset={}), hp=hp, action_mode=action_mode)
     act_dim = sc.action_dim if action_mode == "full" else 2
     with torch.random.fork_rng(devices=[]):

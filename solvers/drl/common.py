@@ -123,6 +123,12 @@ class HParams:
     geometry is given, only the form of the reward. (choice) The presets of DDPG, SAC and every GDMDDPG
     variant with a beam set "channel"; the flight-only hybrids keep "mlp". With critic = "mlp" (the paper's
     one critic, which has no beam head) it is "mlp" whatever is asked (`with_overrides`)."""
+    beam_weights: Literal["learned", "zeta"] = "learned"
+    """The channel beam head's reward weights: "learned", alpha_R(s) and alpha_G(s) from the state, or
+    "zeta" (beyond the paper, for a weight-conditioned agent, TrainSpec.conditioning = "zeta"): the
+    weights the state shows multiply them, alpha_R = zeta1 softplus(.), alpha_G = zeta2 0.1 softplus(.),
+    the beam reward's own weights (zeta1 eta1 R + zeta2 eta2 G') given instead of learned (issue 37:
+    the learned ones did not follow the weight, docs/results/pareto.md)."""
     actor_out: Literal["box", "structured"] = "structured"
     """(choice) How a deterministic actor's output becomes an action: "box" (the paper: tanh for the MLP
     actor, the final clip for the diffusion chain) or "structured" (the beam's direction, phases and

@@ -349,8 +349,9 @@ class ChannelBeamHead(nn.Module):
     """
 
     def __init__(self, K: int, obs_dim: int, layout: tuple[int, int, int], generators, hidden: int = 256,
-                 dtype=torch.float32, layer_norm: bool = False):
+                 dtype=torch.float32, layer_norm: bool = False, zeta_weights: bool = False):
         super().__init__()
+        self.zeta_weights = bool(zeta_weights)  # HParams.beam_weights = "zeta": the shown weights scale alpha
         self.M, self.N, self.L = (int(x) for x in layout)
         if self.M * self.N * self.L == 0:
             raise ValueError("beam_head = 'channel' needs an action with a beam (W and theta)")
@@ -386,9 +387,14 @@ class ChannelBeamHead(nn.Module):
         return self.net(s)
 
     def terms(self, s: Tensor, a: Tensor, o: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """(R^, G^, alpha_R, alpha_G, beta), each (K, B); `o` the `state_features` of s, if computed already."""
+        """(R^, G^, alpha_R, alpha_G, beta), each (K, B); `o` the `state_features` of s, if computed already.
+        With ``zeta_weights`` the state's last three entries are the weights zeta it shows (a
+        weight-conditioned agent's, moisac.wrappers.ZetaConditionedVecEnv) and scale alpha_R and alpha_G."""
         o = self.net(s) if o is None else o
-        return self._terms_real(o, a) if self.real else self._terms_complex(o, a)
+        R, G, alpha_r, alpha_g, beta = self._terms_real(o, a) if self.real else self._terms_complex(o, a)
+        if self.zeta_weights:
+            alpha_r, alpha_g = alpha_r * s[..., -3], alpha_g * s[..., -2]
+        return R, G, alpha_r, alpha_g, beta
 
     def _terms_complex(self, o: Tensor, a: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         M, N, L = self.M, self.N, self.L
@@ -463,11 +469,14 @@ class SplitCritic(nn.Module):
     """
 
     def __init__(self, K: int, obs_dim: int, feats: ActionFeatures, generators, hidden: int = 256,
-                 dtype=torch.float32, layer_norm: bool = False, beam_head: str = "mlp"):
+                 dtype=torch.float32, layer_norm: bool = False, beam_head: str = "mlp", beam_weights: str = "learned"):
         super().__init__()
         self.feats = feats
+        if beam_weights != "learned" and beam_head != "channel":
+            raise ValueError(f"beam_weights = {beam_weights!r} needs beam_head = 'channel', got {beam_head!r}")
         if beam_head == "channel":  # the beam reward's own form on learned channels (ChannelBeamHead)
-            self.beam = ChannelBeamHead(K, obs_dim, (feats.M, feats.N, feats.L), generators, hidden, dtype, layer_norm)
+            self.beam = ChannelBeamHead(K, obs_dim, (feats.M, feats.N, feats.L), generators, hidden, dtype, layer_norm,
+                                        zeta_weights=beam_weights == "zeta")
         elif beam_head == "mlp":
             self.beam = BatchedMLP(K, [obs_dim + feats.dim, hidden, hidden, 1], generators, dtype, layer_norm)
         else:
@@ -506,7 +515,7 @@ def make_critic(K: int, obs_dim: int, act_dim: int, generators, hp, layout, dtyp
         raise ValueError(f"action layout {tuple(layout)} has {feats.act_dim} entries, the action {act_dim}")
     if hp.critic == "split":
         return SplitCritic(K, obs_dim, feats, generators, hp.hidden, dtype, layer_norm=hp.critic_layer_norm,
-                           beam_head=hp.beam_head)
+                           beam_head=hp.beam_head, beam_weights=hp.beam_weights)
     if hp.beam_head != "mlp":
         raise ValueError(f"beam_head = {hp.beam_head!r} needs critic = 'split', got critic = {hp.critic!r}")
     return Critic(K, obs_dim, act_dim, generators, hp.hidden, dtype, feats=None if feats.mode == "raw" else feats,

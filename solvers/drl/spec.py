@@ -110,6 +110,11 @@ class TrainSpec:
             raise ConfigError("conditioning", self.conditioning,
                               "'none' when action_mode is 'flight' (the flight-only hybrid's per-slot solver uses "
                               "the scenario's fixed zeta)")
+        if self.hp.beam_weights != "learned" and not (self.conditioning == "zeta" and self.hp.critic == "split"
+                                                      and self.hp.beam_head == "channel"):
+            raise ConfigError("hp.beam_weights", self.hp.beam_weights,
+                              "'learned' unless the agent is weight-conditioned (conditioning = 'zeta', as "
+                              "gdmddpg-cond) with the split critic's channel beam head")
         for name, v in (("lrs", self.lrs), ("schedules", self.schedules)):
             if v is not None and len(v) != len(self.seeds):
                 raise ConfigError(name, list(v), f"one entry per seed ({len(self.seeds)})")
@@ -159,6 +164,8 @@ class TrainSpec:
             d["hp"].pop("policy_delay")
         if not self.hp.joint_step:  # the same
             d["hp"].pop("joint_step")
+        if self.hp.beam_weights == "learned":  # the same
+            d["hp"].pop("beam_weights")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
