@@ -43,7 +43,7 @@ from .agent import Agent, RandomAgent, make_agent
 from .replay import ReplayBuffer
 from .spec import TrainSpec, make_env
 
-__all__ = ["RunState", "RunDir", "CheckpointError", "load_agent", "write_csv"]
+__all__ = ["RunState", "RunDir", "CheckpointError", "read_run", "agent_for", "load_agent", "write_csv"]
 
 
 class CheckpointError(RuntimeError):
@@ -160,22 +160,32 @@ class RunDir:
         fault_point("train.after_checkpoint")
 
 
-def load_agent(out: str | Path, device: str | None = None, training_path: bool = False) -> tuple[TrainSpec, Agent]:
-    """(spec, agent) of a trained run directory, ready for `rollout` and `evaluate`. ``training_path``:
-    act on the path the training ran (compiled for a long "auto" run, `agent.compiles`), so that its
-    evaluation comes back to the last bit; by default eager unless the run asked for "compiled"."""
+def read_run(out: str | Path, device: str | None = None) -> tuple[TrainSpec, dict]:
+    """(spec, checkpoint dict) of a run directory; CheckpointError if either cannot be read."""
     out = Path(out)
     try:
         d = json.loads((out / "spec.json").read_text())
         ck = torch.load(out / "checkpoint.pt", map_location=device or d["device"], weights_only=True)
     except Exception as e:
         raise CheckpointError(f"{out}: not a readable run directory ({type(e).__name__}: {e})") from None
-    spec = TrainSpec.from_dict(d, device)
+    return TrainSpec.from_dict(d, device), ck
+
+
+def agent_for(spec: TrainSpec, compiled: bool | None) -> Agent:
+    """A freshly built agent of `spec` (its environment's sizes), to load trained weights into."""
     env = make_env(spec)
-    # A loaded agent acts eagerly unless the run asked for the compiled path: a rollout or an evaluation
-    # of a few episodes does not pay for a compile (the same numbers to float rounding).
-    agent = make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0],
-                       compiled=None if training_path else spec.hp.update == "compiled")
+    return make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0],
+                      compiled=compiled)
+
+
+def load_agent(out: str | Path, device: str | None = None, training_path: bool = False) -> tuple[TrainSpec, Agent]:
+    """(spec, agent) of a trained run directory, ready for `rollout` and `evaluate`. ``training_path``:
+    act on the path the training ran (compiled for a long "auto" run, `agent.compiles`), so that its
+    evaluation comes back to the last bit; by default eager unless the run asked for "compiled" (a
+    rollout or an evaluation of a few episodes does not pay for a compile; the same numbers to float
+    rounding)."""
+    spec, ck = read_run(out, device)
+    agent = agent_for(spec, None if training_path else spec.hp.update == "compiled")
     if agent.learns:
         agent.load_state_dict(ck["agent"])
     return spec, agent

@@ -25,9 +25,9 @@ import torch
 
 from moisac.atomic import atomic_write
 
-from .agent import Agent, make_agent
-from .checkpoint import CheckpointError, load_agent
-from .spec import TrainSpec, make_env
+from .agent import Agent
+from .checkpoint import CheckpointError, agent_for, load_agent, read_run
+from .spec import TrainSpec
 
 __all__ = ["FORMAT", "export_policy", "load_policy", "load_any"]
 
@@ -39,10 +39,11 @@ def export_policy(run_dir: str | Path, out: str | Path) -> dict:
     (format, method, K, seeds, episodes, bytes). CheckpointError if the run cannot be read or has no
     networks (the random method)."""
     run_dir, out = Path(run_dir), Path(out)
-    spec, agent = load_agent(run_dir, device="cpu")
+    spec, ck = read_run(run_dir, device="cpu")  # the checkpoint read once: it is mostly replay buffer
+    agent = agent_for(spec, compiled=False)
     if not agent.learns:
         raise CheckpointError(f"{run_dir}: method {spec.method!r} has no networks: no policy to export")
-    ck = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
+    agent.load_state_dict(ck["agent"])
     payload = {"format": FORMAT, "spec": spec.to_dict(), "actor": agent.actor.state_dict(),
                "checkpoint_episode": int(ck.get("episode", spec.episodes))}
     atomic_write(out, lambda f: torch.save(payload, f))
@@ -64,9 +65,7 @@ def load_policy(path: str | Path, device: str | None = None) -> tuple[TrainSpec,
         raise CheckpointError(f"{path}: format: expected {FORMAT!r} (a file of `moisac export`), got {got!r}")
     try:
         spec = TrainSpec.from_dict(d["spec"], device)
-        env = make_env(spec)
-        agent = make_agent(spec, env.single_observation_space.shape[0], env.single_action_space.shape[0],
-                           compiled=None)  # the training's path (compiled for a long run): the same bits
+        agent = agent_for(spec, compiled=None)  # the training's path (compiled for a long run): the same bits
         agent.actor.load_state_dict(d["actor"])
     except Exception as e:
         raise CheckpointError(f"{path}: the policy does not match its own spec ({type(e).__name__}: "
