@@ -1,7 +1,7 @@
 """How each method's objectives move with the importance weights zeta, from a weight sweep's table.
 
     .venv/bin/moisac study table studies/pareto.toml --profile converge \
-        --cache paper_figs/converge_cache/pareto --stale --csv pareto.csv
+        --cache paper_figs/results/converge/pareto --stale --csv pareto.csv
     .venv/bin/python scripts/weight_response.py pareto.csv
 
 The table is `study table`'s summary (one row per method and weight, columns ``method``,

@@ -184,12 +184,18 @@ def test_a_job_json_that_does_not_list_the_run_breaks_it_and_a_missing_one_does_
 
 
 def test_the_committed_caches_are_intact():
-    """Every committed run passes the check (they have no jobs/ folder), so none is recomputed."""
-    root = Path(__file__).resolve().parents[1] / "paper_figs" / "converge_cache"
-    caches = sorted(d for d in root.iterdir() if (d / "runs").is_dir()) if root.is_dir() else []
-    if not caches:
-        pytest.skip("no committed converge cache")
-    for d in caches:
-        c = Cache(d)
-        keys = [r.name for r in (d / "runs").iterdir()]
-        assert [k for k in keys if c.fault(k) is not None] == [], d
+    """Every committed archive (paper_figs/results/<profile>/<study>/) opens, which checks that each run's
+    config hashes to its key and that the series file is the one its runs.csv was written with, and every
+    run's result reads back from it whole (its final evaluation and as many curve rows as runs.csv says)."""
+    from moisac.runner.archive import Archive, is_archive
+
+    root = Path(__file__).resolve().parents[1] / "paper_figs" / "results"
+    archives = sorted(d for d in root.glob("*/*") if is_archive(d)) if root.is_dir() else []
+    if not archives:
+        pytest.skip("no committed archive")
+    for d in archives:
+        a = Archive(d)
+        assert a.keys(), d
+        for k in a.keys():
+            res = a.read(k)
+            assert res["key"] == k and "eval" in res, (d, k)

@@ -1,7 +1,8 @@
 """Committed results match the code (issue 38, item 4).
 
-The committed study caches (`paper_figs/<profile>_cache/<study>/runs/`) hold results that the docs'
-tables and the figures in `paper_figs/` are drawn from. Their code version is part of each run's key,
+The committed study results (`paper_figs/results/<profile>/<study>/`, archives: runs.csv and
+series.csv.gz, `moisac.runner.archive`) hold the results that the docs' tables and the figures in
+`paper_figs/` are drawn from. Their code version is part of each run's key,
 but a key says only which code made a run, not that today's code makes the same numbers. So this file
 reruns, with the code as it is, a sample of the committed runs of the methods whose numbers are a
 function of their config (no learning: `random`, which acts through the training loop, the closed-form
@@ -48,7 +49,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGS = ROOT / "paper_figs"
-PROFILE_OF = {"quick_cache": "quick", "paper_cache": "paper", "converge_cache": "converge"}  # committed caches
+COMMITTED = FIGS / "results"  # <profile>/<study>/: the committed archives
+PROFILE_OF = {"quick": "quick", "paper": "paper", "converge": "converge"}
 RTOL = {"convex": 1e-6, "heuristic": 1e-9, "drl": 1e-9}
 ATOL = 1e-12  # for values that are zero (penalties, a CI of 0)
 FULL = os.environ.get("MOISAC_COMMITTED_ALL") == "1"
@@ -58,18 +60,18 @@ P = "scenario.bs.power_dbm"
 # (committed cache, method, seed, sweep point, None or why it runs only with MOISAC_COMMITTED_ALL=1).
 # Times: one core of the 2-core development machine.
 SAMPLE = [
-    ("quick_cache/fig6_power", "sensing-optimal", 0, {P: 30}, None),  # < 1 s
-    ("quick_cache/fig6_power", "ao-hover", 0, {P: 30}, None),  # 14 s; also fig3_methods' quick run (one key)
-    ("quick_cache/fig6_power", "ao-greedy", 0, {P: 30}, None),  # 14 s; likewise
-    ("converge_cache/fig3_methods", "sensing-optimal", 0, {}, None),  # 1 s
-    ("converge_cache/fig3_methods", "ao-hover-los", 0, {}, None),  # 34 s; fig5_convergence holds the same run
-    ("converge_cache/fig3_methods", "random", 0, {}, "its whole K = 5 job of 2,000 episodes: 75 s"),
-    ("converge_cache/fig3_methods", "ao-hover", 0, {}, "T = 100, 5 episodes: 120 s"),
-    ("converge_cache/fig3_methods", "ao-greedy", 0, {}, "T = 100, 5 episodes: 150 s"),
-    ("converge_cache/pareto", "ao-greedy", 0, {Z: (0.0, 0.0, 1.0)}, None),  # 2.4 s
-    ("converge_cache/pareto", "ao-hover", 0, {Z: (0.0, 1.0, 0.0)}, None),  # 0.6 s
-    ("converge_cache/pareto", "ao-hover-los", 0, {Z: (0.0, 0.0, 1.0)}, None),  # 0.6 s
-    ("converge_cache/pareto", "ao-hover-los", 0, {Z: (0.25, 0.0, 0.75)}, "a weight with a rate term: 24 s"),
+    ("quick/fig6_power", "sensing-optimal", 0, {P: 30}, None),  # < 1 s
+    ("quick/fig6_power", "ao-hover", 0, {P: 30}, None),  # 14 s; also fig3_methods' quick run (one key)
+    ("quick/fig6_power", "ao-greedy", 0, {P: 30}, None),  # 14 s; likewise
+    ("converge/fig3_methods", "sensing-optimal", 0, {}, None),  # 1 s
+    ("converge/fig3_methods", "ao-hover-los", 0, {}, None),  # 34 s; fig5_convergence holds the same run
+    ("converge/fig3_methods", "random", 0, {}, "its whole K = 5 job of 2,000 episodes: 75 s"),
+    ("converge/fig3_methods", "ao-hover", 0, {}, "T = 100, 5 episodes: 120 s"),
+    ("converge/fig3_methods", "ao-greedy", 0, {}, "T = 100, 5 episodes: 150 s"),
+    ("converge/pareto", "ao-greedy", 0, {Z: (0.0, 0.0, 1.0)}, None),  # 2.4 s
+    ("converge/pareto", "ao-hover", 0, {Z: (0.0, 1.0, 0.0)}, None),  # 0.6 s
+    ("converge/pareto", "ao-hover-los", 0, {Z: (0.0, 0.0, 1.0)}, None),  # 0.6 s
+    ("converge/pareto", "ao-hover-los", 0, {Z: (0.25, 0.0, 0.75)}, "a weight with a rate term: 24 s"),
 ]
 
 
@@ -80,8 +82,16 @@ def _sample_id(s) -> str:
 
 
 def committed_caches() -> list[Path]:
-    return sorted(d for c in PROFILE_OF if (FIGS / c).is_dir() for d in (FIGS / c).iterdir()
-                  if (d / "runs").is_dir())
+    from moisac.runner.archive import is_archive
+
+    return sorted(d for c in PROFILE_OF if (COMMITTED / c).is_dir() for d in (COMMITTED / c).iterdir()
+                  if is_archive(d))
+
+
+def is_committed(rel: str) -> bool:
+    from moisac.runner.archive import is_archive
+
+    return is_archive(COMMITTED / rel)
 
 
 def deterministic(method: str) -> bool:
@@ -97,13 +107,16 @@ def _freeze(v):
 
 
 def _committed(cache: Path, methods=None) -> list[tuple[str, dict, dict]]:
-    """(key, config, result) of the committed runs of a cache (of `methods` only, if given: the results of
-    the DRL runs, with their learning curves, are most of the 100+ MB of the converge caches)."""
+    """(key, config, result) of the committed runs of an archive (of `methods` only, if given: the results
+    of the DRL runs, with their learning curves, are most of the data)."""
+    from moisac.runner.archive import Archive
+
+    a = Archive(cache)
     out = []
-    for d in sorted((cache / "runs").iterdir()):
-        cfg = json.loads((d / "config.json").read_text())
+    for k in sorted(a.keys()):
+        cfg = json.loads(a.config(k))
         if methods is None or cfg["method"] in methods:
-            out.append((d.name, cfg, json.loads((d / "result.json").read_text())))
+            out.append((k, cfg, a.read(k)))
     return out
 
 
@@ -117,7 +130,7 @@ def _rerun(sample) -> dict:
     from solvers import api
 
     rel, method, seed, point, _ = sample
-    cache = FIGS / rel
+    cache = COMMITTED / rel
     spec = load_study(ROOT / "studies" / f"{cache.name}.toml").spec(PROFILE_OF[cache.parent.name])
     planned = {r.base_key: r for r in expand(spec)}
     runs = _committed(cache, {method})
@@ -132,7 +145,7 @@ def _rerun(sample) -> dict:
     plan = []
     for k, cfg, _ in members:
         r = planned.get(base_key(cfg))
-        assert r is not None, f"{rel}/runs/{k}: not a run of {cache.name} [{spec.profile}]"
+        assert r is not None, f"{rel} run {k}: not a run of {cache.name} [{spec.profile}]"
         plan.append(r)
     jp = JobPlan(method, plan[0].family, tuple(plan), "rerun")
     t0 = time.perf_counter()
@@ -178,7 +191,7 @@ def _main(argv: list[str]) -> None:
 def reruns(tmp_path_factory):
     """Every sample due in this session, rerun in one child process with the pinned numerics."""
     env = pinned_env()
-    due = [i for i, s in enumerate(SAMPLE) if (FIGS / s[0] / "runs").is_dir() and (FULL or s[4] is None)]
+    due = [i for i, s in enumerate(SAMPLE) if is_committed(s[0]) and (FULL or s[4] is None)]
     if env is None:
         due = [i for i in due if not SAMPLE[i][1].startswith("ao-")]  # convex needs the pinned numerics
     if not due:
@@ -212,8 +225,8 @@ def _numbers(a, b, path: str, rtol: float, diffs: list[str]) -> None:
 @pytest.mark.parametrize("sample", SAMPLE, ids=[_sample_id(s) for s in SAMPLE])
 def test_a_committed_run_reruns_to_its_committed_numbers(sample, reruns):
     rel, method, _, _, full = sample
-    if not (FIGS / rel / "runs").is_dir():
-        pytest.skip(f"paper_figs/{rel} is not committed")
+    if not is_committed(rel):
+        pytest.skip(f"paper_figs/results/{rel} is not committed")
     if full and not FULL:
         pytest.skip(f"{full} (MOISAC_COMMITTED_ALL=1 runs it)")
     got = reruns.get(_sample_id(sample))
@@ -226,11 +239,13 @@ def test_a_committed_run_reruns_to_its_committed_numbers(sample, reruns):
     diffs: list[str] = []
     for key, old, new in got["runs"]:
         for field in ("eval", "curve", "eval_curve"):
-            _numbers(old[field], new[field], f"{rel}/runs/{key} {field}", RTOL[family], diffs)
+            # an archive keeps the training curves to 7 significant digits (archive.CURVE_DIGITS)
+            rtol = max(RTOL[family], 1e-6) if field == "curve" else RTOL[family]
+            _numbers(old[field], new[field], f"{rel} run {key} {field}", rtol, diffs)
     hint = (" The convex baselines amplify last-bit differences of the linear algebra (see this file's "
             "docstring): if the code did not change, this CPU computes differently from the committed runs'."
             if family == "convex" else "")
-    assert not diffs, (f"{method}: the committed results in paper_figs/{rel} differ from what the code gives "
+    assert not diffs, (f"{method}: the committed results in paper_figs/results/{rel} differ from what the code gives "
                        f"now ({len(diffs)} numbers; remake them: `moisac study status` / `moisac reproduce`):\n  "
                        + "\n  ".join(diffs[:12]) + hint)
 
@@ -286,16 +301,16 @@ def _summary(study: str, profile: str, cache: Path, methods=None):
 
 
 @pytest.mark.parametrize("doc, study, profile, rel, after", [
-    ("fig6_power.md", "fig6_power", "quick", "quick_cache/fig6_power", "The table,"),
-    ("fig3_methods.md", "fig3_methods", "converge", "converge_cache/fig3_methods",
+    ("fig6_power.md", "fig6_power", "quick", "quick/fig6_power", "The table,"),
+    ("fig3_methods.md", "fig3_methods", "converge", "converge/fig3_methods",
      "As `study table --profile converge --stale` prints it"),
 ])
 def test_a_committed_study_table_is_that_of_its_committed_runs(doc, study, profile, rel, after):
     """The deterministic rows of a `study table` printed in docs/results/ are those of the committed runs,
     to every printed digit (`study table` prints %.4g)."""
-    cache = FIGS / rel
-    if not (cache / "runs").is_dir():
-        pytest.skip(f"paper_figs/{rel} is not committed")
+    cache = COMMITTED / rel
+    if not is_committed(rel):
+        pytest.skip(f"paper_figs/results/{rel} is not committed")
     rows = _code_table(ROOT / "docs" / "results" / doc, after)
     head = rows[0]
     t = _summary(study, profile, cache)
@@ -350,9 +365,9 @@ def test_the_quick_fig3_table_is_that_of_the_code(tmp_path):
     from moisac.runner.schema import load_study
     from moisac.runner.study import run_study
 
-    fig6 = FIGS / "quick_cache" / "fig6_power"
-    if not (fig6 / "runs").is_dir():
-        pytest.skip("paper_figs/quick_cache/fig6_power is not committed")
+    fig6 = COMMITTED / "quick" / "fig6_power"
+    if not is_committed("quick/fig6_power"):
+        pytest.skip("paper_figs/results/quick/fig6_power is not committed")
     table = _md_table(ROOT / "docs" / "results" / "fig3_methods.md", "## Quick profile")
     metrics = ["rate", "gain_db", "energy", "return"]  # the table's columns
     spec = load_study(ROOT / "studies" / "fig3_methods.toml").spec("quick")

@@ -566,26 +566,26 @@ def test_table_eval_curve_is_the_learning_curve(tmp_path, capsys):
 
 
 def test_the_committed_converge_caches_are_runs_of_their_study():
-    """paper_figs/converge_cache/<study>/runs/ keeps the converge-profile results the README cites. Each run
-    there is intact (its folder name is the hash of its config.json, its `done` marker and result.json name
-    it, its final evaluation is finite) and is a run of that study's converge profile: its config, the code
-    version aside, is one the runner plans for `--profile converge` (so `--stale` finds it if the solver
-    code has changed since)."""
+    """paper_figs/results/converge/<study>/ keeps the converge-profile results the docs cite, as an archive.
+    Each run there is intact (its config hashes to its key, its result names it, its final evaluation is
+    finite) and is a run of that study's converge profile: its config, the code version aside, is one the
+    runner plans for `--profile converge` (so `--stale` finds it if the solver code has changed since)."""
+    from moisac.runner.archive import Archive, is_archive
     from moisac.runner.expand import base_key, run_key
 
-    root = ROOT / "paper_figs" / "converge_cache"
-    caches = sorted(d for d in root.iterdir() if d.is_dir()) if root.is_dir() else []
+    root = ROOT / "paper_figs" / "results" / "converge"
+    caches = sorted(d for d in root.iterdir() if is_archive(d)) if root.is_dir() else []
     if not caches:
-        pytest.skip("no committed converge cache")
+        pytest.skip("no committed converge archive")
     for cache in caches:
         spec = load_study(ROOT / "studies" / f"{cache.name}.toml").spec("converge")
         planned = {r.base_key: r for r in plan_study(spec, cache).runs}
-        runs = sorted((cache / "runs").iterdir())
-        assert runs, cache
-        for d in runs:
-            cfg = json.loads((d / "config.json").read_text())
-            res = json.loads((d / "result.json").read_text())
-            assert run_key(cfg) == d.name == res["key"] == (d / "done").read_text().strip(), d
+        a = Archive(cache)
+        assert a.keys(), cache
+        for key, text, res in a.runs():
+            cfg = json.loads(text)
+            d = f"{cache} run {key}"
+            assert run_key(cfg) == key == res["key"], d
             r = planned.get(base_key(cfg))
             assert r is not None, f"{d}: not a run of {cache.name} --profile converge"
             assert (res["method"], res["seed"]) == (r.method, r.seed), d

@@ -20,6 +20,8 @@ STUDY_HELP = """Run, inspect and plot a study file (studies/<name>.toml; FILE ma
   moisac study status FILE                   how many runs are done, per method
   moisac study plot FILE                     draw the figure into paper_figs/<name>.png and .pdf
   moisac study table FILE [--csv PATH]       mean and 95% CI over seeds per method and sweep point
+  moisac study archive CACHE OUT             a cache's runs as two compact tables (what paper_figs/results holds)
+  moisac study unpack ARCHIVE CACHE          an archive's runs into a cache that `study run` extends
 
 Results are cached under results/<name>/runs/<hash>/ (--cache DIR to move them), keyed by a hash of each
 run's resolved configuration and the solver code's version, so a run is never computed twice."""
@@ -185,6 +187,22 @@ def add_parsers(sub) -> None:
     tb.add_argument("--stale", action="store_true", help=_STALE)
     tb.add_argument("--allow-partial", action="store_true", help=_PARTIAL)
     tb.set_defaults(func=_cmd_table)
+    ar = ss.add_parser("archive", help="write a study cache's runs as two compact tables (the committed form)",
+                       description="Write every done run of the study cache CACHE into folder OUT as runs.csv "
+                                   "(one row per run) and series.csv.gz (the curves), which pandas reads and "
+                                   "`study table` / `study plot` / `study status` read with --cache OUT "
+                                   "(moisac.runner.archive). Lossless except the training curves, kept to 7 "
+                                   "significant digits.")
+    ar.add_argument("cache", metavar="CACHE", help="a study cache folder (it holds runs/)")
+    ar.add_argument("out", metavar="OUT", help="the archive folder to write")
+    ar.set_defaults(func=_cmd_archive)
+    up = ss.add_parser("unpack", help="copy an archive's runs into a study cache, so `study run` extends it",
+                       description="Write the runs of archive ARCHIVE into the study cache CACHE (runs there "
+                                   "already are kept); `moisac study run FILE --cache CACHE` then computes only "
+                                   "what the archive lacks.")
+    up.add_argument("archive", metavar="ARCHIVE", help="an archive folder (it holds runs.csv)")
+    up.add_argument("cache", metavar="CACHE", help="the study cache folder to write into")
+    up.set_defaults(func=_cmd_unpack)
 
     rp = sub.add_parser("reproduce", help="run and plot every study in studies/ (the paper's figures)",
                         description=REPRO_HELP)
@@ -465,9 +483,14 @@ def _cmd_status(args) -> int:
         print(f"  {m:<16} {done[m]:>4}/{total[m]:<4}" + (f" {stale[m]:>4} stale" if stale[m] else ""))
     if stale:
         root = p.cache.root
-        repro = (f"`moisac reproduce --profile {spec.profile}"
+        if getattr(p.cache, "read_only", False):  # an archive: remade in a cache seeded from it
+            repro = (f"`moisac study unpack {root} results/{spec.name}` and then `moisac study run {args.file} "
+                     f"--profile {spec.profile}`")
+        else:
+            repro = (f"`moisac reproduce --profile {spec.profile}"
                  + ("" if root.parent == Path("results") else f" --cache {root.parent}") + f" --only {spec.name}`"
-                 if root.name == spec.name else f"`moisac study run {args.file} --profile {spec.profile} --cache {root}`")
+                     if root.name == spec.name else
+                     f"`moisac study run {args.file} --profile {spec.profile} --cache {root}`")
         print(f"  {sum(stale.values())} run(s) stale: done by an older version of the code; {repro} remakes them "
               "(`study table --stale` and `study plot --stale` use them meanwhile)")
     for b in p.cache.broken.values():
@@ -545,6 +568,22 @@ def _cmd_plot(args) -> int:
               file=sys.stderr)
     for path in plot_study(spec, args.cache, args.out, stale=args.stale):
         print(path)
+    return 0
+
+
+def _cmd_archive(args) -> int:
+    from .archive import write_archive
+
+    out, n = write_archive(args.cache, args.out)
+    print(f"{out}: {n} runs ({out / 'runs.csv'}, {out / 'series.csv.gz'})")
+    return 0
+
+
+def _cmd_unpack(args) -> int:
+    from .archive import unpack
+
+    n = unpack(args.archive, args.cache)
+    print(f"{args.cache}: {n} runs written from {args.archive}")
     return 0
 
 

@@ -23,6 +23,7 @@ import pandas as pd
 
 from solvers import api
 
+from .archive import ArchiveError
 from .schema import METRICS, Spec, load_study
 from .study import default_cache, plan_study, stale_index
 
@@ -43,9 +44,11 @@ class NoResults(FileNotFoundError):
 def require_results(spec: Spec, cache: str | Path | None = None) -> Path:
     """The study's cache folder (`default_cache`: ``results/<study>`` under the working directory unless
     `cache` is given) if it holds at least one run; else `NoResults`, naming the folder it looked in."""
+    from .archive import is_archive
+
     root = default_cache(spec, cache)
     runs = root / "runs"
-    if not (runs.is_dir() and any(runs.iterdir())):
+    if not (is_archive(root) or (runs.is_dir() and any(runs.iterdir()))):
         where = "" if cache is not None else f" (the default, results/{spec.name} under {Path.cwd()})"
         raise NoResults(f"no results of study {spec.name!r} [{spec.profile}] in {root.resolve()}{where}: run "
                         f"`moisac study run {spec.name} --profile {spec.profile}` there, or pass cache= the folder "
@@ -60,6 +63,8 @@ def _rows(spec: Spec, cache: str | Path | None, stale: bool = False):
         key = r.key if p.cache.done(r.key) else index.get(r.base_key)
         try:
             res = p.cache.read(key) if key else None
+        except ArchiveError:  # an archive that is not one: refused, not read as missing runs
+            raise
         except (OSError, ValueError):  # a stale run whose result does not parse: left out
             res = None
         base = {"method": r.method, "family": r.family, **{k: v for k, v in r.point}, "seed": r.seed, "key": r.key,

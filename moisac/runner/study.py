@@ -38,7 +38,9 @@ class StudyPlan:
 
 
 def plan_study(spec: Spec, cache_root: str | Path | None = None) -> StudyPlan:
-    cache = Cache(default_cache(spec, cache_root))
+    from .archive import open_cache
+
+    cache = open_cache(default_cache(spec, cache_root))
     runs = expand(spec)
     uniq = unique(runs)
     done = [r for r in uniq if cache.done(r.key)]
@@ -50,6 +52,8 @@ def stale_index(cache: Cache) -> dict[str, str]:
     """Version-free key -> key of a done run (the newest), for results of an older code version."""
     from .expand import base_key
 
+    if getattr(cache, "read_only", False):  # an archive (moisac.runner.archive)
+        return cache.stale_index()
     out: dict[str, tuple[float, str]] = {}
     runs = cache.root / "runs"
     if not runs.is_dir():
@@ -137,6 +141,8 @@ def run_study(spec: Spec, cache_root: str | Path | None = None, workers: int = 1
 
     p = plan_study(spec, cache_root)
     cache, by_key = p.cache, {r.key: r for r in p.pending}
+    if p.pending and getattr(cache, "read_only", False):
+        cache.lock("")  # an archive: refused, naming `study unpack` (ArchiveError)
     summary = RunSummary(total=len(p.unique), cached=len(p.done), broken=[str(v) for v in p.cache.broken.values()])
     for b in p.cache.broken.values():
         print(f"moisac: warning: {b.path} {b.why}: a done run that is not intact; computing it again",
