@@ -87,10 +87,18 @@ def test_bad_policies_and_weights_exit_2_in_one_line(tmp_path, trained, capsys):
              (["rollout", str(out / "run"), "--zeta", "0,0,0"], "--zeta"),
              (["rollout", str(out / "run"), "--episodes", "0"], "--episodes"),
              (["export", str(tmp_path / "no_run"), str(tmp_path / "p.pt")], "no_run: not a readable run directory")]
+    # a run directory whose checkpoint is corrupt: named, in one short line (not torch's paragraph)
+    bad = tmp_path / "bad_run"
+    bad.mkdir()
+    (bad / "spec.json").write_text((out / "run" / "spec.json").read_text())
+    (bad / "checkpoint.pt").write_bytes(b"garbage")
+    cases += [(["diagnose", str(bad), "--episodes", "1"], "checkpoint.pt: not a readable checkpoint"),
+              (["export", str(bad), str(tmp_path / "p.pt")], "checkpoint.pt: not a readable checkpoint")]
     for argv, needle in cases:
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1 and "Traceback" not in err, (argv, err)
+        assert len(err) < 300 and "weights_only" not in err, (argv, err)
     assert not (tmp_path / "p.pt").exists()
 
 

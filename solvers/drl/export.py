@@ -26,7 +26,7 @@ import torch
 from moisac.atomic import atomic_write
 
 from .agent import Agent
-from .checkpoint import CheckpointError, agent_for, load_agent, read_run
+from .checkpoint import CheckpointError, agent_for, load_agent, load_error, read_run
 from .spec import TrainSpec
 
 __all__ = ["FORMAT", "export_policy", "load_policy", "load_any"]
@@ -58,8 +58,7 @@ def load_policy(path: str | Path, device: str | None = None) -> tuple[TrainSpec,
     try:
         d = torch.load(path, map_location=device or "cpu", weights_only=True)
     except Exception as e:
-        raise CheckpointError(f"{path}: not a readable policy file ({type(e).__name__}: "
-                              f"{' '.join(str(e).split())[:200]})") from None
+        raise CheckpointError(f"{path}: not a readable policy file ({load_error(e)})") from None
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         got = d.get("format") if isinstance(d, dict) else type(d).__name__
         raise CheckpointError(f"{path}: format: expected {FORMAT!r} (a file of `moisac export`), got {got!r}")
