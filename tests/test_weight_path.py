@@ -1,0 +1,50 @@
+"""scripts/weight_path.py: the path around the simplex and the study's points on it (issue 37, item 3)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("weight_path", ROOT / "scripts" / "weight_path.py")
+wp = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(wp)
+
+
+def test_the_boundary_path_runs_corner_to_corner_on_the_simplex():
+    s, Z = wp.boundary_path(4)
+    assert len(s) == 13 and np.allclose(Z.sum(axis=1), 1.0) and (Z >= 0).all() and Z.min(axis=1).max() == 0
+    assert np.allclose(Z[[0, 4, 8, 12]], [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 0]])
+    assert np.allclose(Z[1], [0.75, 0.25, 0]) and np.allclose(Z[6], [0, 0.5, 0.5]) and np.allclose(Z[9], [0.25, 0, 0.75])
+    for x, z in zip(s[:-1], Z[:-1]):  # position and weight are inverse maps (the end is the start again)
+        assert wp.path_position(z) == pytest.approx(x)
+    assert wp.path_position((0.25, 0.25, 0.5)) is None  # inside the simplex: not on the path
+    # the 15 lattice weights of the Pareto study (partition 4): 12 on the boundary, 3 inside
+    from solvers import api
+
+    W = api.weights(4)
+    assert sum(wp.path_position(w) is not None for w in W) == 12
+
+
+def test_the_study_points_come_from_the_committed_archive():
+    arc = ROOT / "paper_figs" / "results" / "converge" / "pareto"
+    if not (arc / "runs.csv").is_file():
+        pytest.skip("the Pareto study's converge results are not committed")
+    pts = wp.study_points(str(arc), ["ao-hover-los", "gdmddpg-cond"])
+    assert set(pts["method"]) == {"ao-hover-los", "gdmddpg-cond"}
+    for _, g in pts.groupby("method"):
+        assert len(g) == 13 and (g["n"] == 3).all()  # 12 weights, (1, 0, 0) at both ends
+        ends = g[g["s"].isin([0.0, 3.0])]
+        assert len(ends) == 2 and ends["rate"].nunique() == 1
+    committed = ROOT / "paper_figs" / "pareto_diagnosis" / "weight_path.csv"
+    if committed.is_file():  # the committed figure's table holds these numbers
+        import pandas as pd
+
+        old = pd.read_csv(committed)
+        for m in ("ao-hover-los", "gdmddpg-cond"):
+            a = old[old["method"] == m].sort_values("s")
+            b = pts[pts["method"] == m].sort_values("s")
+            assert np.allclose(a["rate"], b["rate"]) and np.allclose(a["energy"], b["energy"])
