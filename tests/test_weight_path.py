@@ -48,3 +48,21 @@ def test_the_study_points_come_from_the_committed_archive():
             a = old[old["method"] == m].sort_values("s")
             b = pts[pts["method"] == m].sort_values("s")
             assert np.allclose(a["rate"], b["rate"]) and np.allclose(a["energy"], b["energy"])
+
+
+def test_conditioned_hv_scores_each_seed_as_the_pareto_study_does():
+    """scripts/conditioned_hv.py on a committed conditioned policy, at the 3 corners, 1 episode: one
+    point per (weight, seed), and each seed's HV is `solvers.api.hypervolume` of its own 3 points."""
+    pol = ROOT / "paper_figs" / "pareto_diagnosis" / "gdmddpg-cond_50k" / "policy.pt"
+    if not pol.is_file():
+        pytest.skip("the conditioned policy is not committed")
+    hv_spec = importlib.util.spec_from_file_location("conditioned_hv", ROOT / "scripts" / "conditioned_hv.py")
+    ch = importlib.util.module_from_spec(hv_spec)
+    hv_spec.loader.exec_module(ch)
+    from solvers import api
+
+    row, df = ch.score("learned", str(pol), partitions=1, episodes=1)
+    assert len(df) == 3 * 3 and sorted(set(df["zeta"])) == [(0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)]
+    hv = [api.hypervolume(g[list(api.OBJECTIVES)].to_numpy(float)) for _, g in df.groupby("seed")]
+    assert row["seeds"] == 3 and row["hypervolume"] == pytest.approx(np.mean(hv))
+    assert 0.0 <= row["hypervolume"] <= 1.0 and row["rate_range"] >= 0
