@@ -101,12 +101,17 @@ def test_the_committed_paper_config_table_is_the_committed_runs():
         df = cmp.final(runs / name)
         assert len(df) == 5 and df["slots"].iloc[0] == 50_000
         assert cmp.row(df) + " " in page, name  # the page adds the saturation column after it
+    for name, slots in (("ddpg-paper_200k", 200_000), ("gdmddpg-paper_200k_partial", None)):
+        if (runs / name).is_dir():  # the 200,000-slot runs (the GDMDDPG one in progress)
+            df = cmp.final(runs / name)
+            assert len(df) == 5 and (slots is None or df["slots"].iloc[0] == slots)
+            assert cmp.row(df) + " " in page, name
     for line in cmp.versus(cmp.final(runs / "gdmddpg-paper_50k"), cmp.final(runs / "ddpg-paper_50k")):
         claim, rest = line[2:].split(": ", 1)
         assert rest.split(",")[0].split(" (")[0] in page, line  # each relative difference is on the page
 
 
-@pytest.mark.parametrize("name", ["ddpg-paper_50k", "gdmddpg_50k"])
+@pytest.mark.parametrize("name", ["ddpg-paper_50k", "gdmddpg_50k", "ddpg-paper_200k"])
 def test_a_committed_policy_rolls_out_to_its_committed_evaluation(name):
     """paper_figs/paper_config_runs/<run>/policy.pt (`moisac export`) evaluated on the runner's
     evaluation episodes gives the run's last eval.csv rows: to float tolerance (the committed runs were
@@ -114,7 +119,7 @@ def test_a_committed_policy_rolls_out_to_its_committed_evaluation(name):
     torch.set_num_threads(1)
     run = ROOT / "paper_figs" / "paper_config_runs" / name
     spec, agent = api.load_policy(run / "policy.pt")
-    assert spec.seeds == (0, 1, 2, 3, 4) and spec.episodes == 500
+    assert spec.seeds == (0, 1, 2, 3, 4) and spec.episodes == (2000 if name.endswith("_200k") else 500)
     rows = api.evaluate_policy(spec, agent)
     want = _compare().final(run)
     for r, (_, w) in zip(rows, want.iterrows(), strict=True):
