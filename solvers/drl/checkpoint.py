@@ -40,10 +40,11 @@ from moisac.atomic import StorageError, atomic_write, clean_orphans, fault_point
 from solvers.conventions import EPISODE_FIELDS, EVAL_FIELDS
 
 from .agent import Agent, RandomAgent, make_agent
+from .common import load_error
 from .replay import ReplayBuffer
 from .spec import TrainSpec, make_env
 
-__all__ = ["RunState", "RunDir", "CheckpointError", "read_run", "load_error", "agent_for", "load_agent", "write_csv"]
+__all__ = ["RunState", "RunDir", "CheckpointError", "read_run", "agent_for", "load_agent", "write_csv"]
 
 
 class CheckpointError(RuntimeError):
@@ -161,7 +162,8 @@ class RunDir:
 
 
 def read_run(out: str | Path, device: str | None = None) -> tuple[TrainSpec, dict]:
-    """(spec, checkpoint dict) of a run directory; CheckpointError if either cannot be read."""
+    """(spec, checkpoint dict) of a run directory; CheckpointError (the file, one short line) if either
+    cannot be read."""
     out = Path(out)
     if not out.is_dir():
         raise CheckpointError(f"{out}: not a readable run directory (no such folder)")
@@ -169,26 +171,12 @@ def read_run(out: str | Path, device: str | None = None) -> tuple[TrainSpec, dic
         d = json.loads((out / "spec.json").read_text())
         dev = device or d["device"]
     except Exception as e:
-        raise CheckpointError(f"{out / 'spec.json'}: not a readable run directory ({load_error(e, torch=False)})") from None
+        raise CheckpointError(f"{out / 'spec.json'}: not a readable run directory ({load_error(e, False)})") from None
     try:
         ck = torch.load(out / "checkpoint.pt", map_location=dev, weights_only=True)
     except Exception as e:
         raise CheckpointError(f"{out / 'checkpoint.pt'}: not a readable checkpoint ({load_error(e)})") from None
     return TrainSpec.from_dict(d, device), ck
-
-
-def load_error(e: BaseException, torch: bool = True) -> str:
-    """One short line for why a file did not load. torch.load's own messages for a corrupt or truncated
-    file (a paragraph about `weights_only`, or "Invalid argument") do not say that; they are named by
-    their type only."""
-    if isinstance(e, FileNotFoundError):
-        return "missing"
-    if isinstance(e, PermissionError):
-        return "permission denied"
-    if torch:
-        return f"{type(e).__name__}: truncated, corrupt or not a file torch.save wrote"
-    text = " ".join(str(e).split())
-    return f"{type(e).__name__}: {text[:160] + '...' if len(text) > 160 else text}"
 
 
 def agent_for(spec: TrainSpec, compiled: bool | None) -> Agent:

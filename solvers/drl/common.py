@@ -18,7 +18,7 @@ from torch import Tensor, nn
 
 from moisac.scenario import ConfigError, coerce  # one type checker for every config in the project
 
-__all__ = ["HParams", "KEYLESS_HP", "COMPILE_MIN_UPDATES", "hp_docs", "format_hp_help", "make_generators", "randn", "td_target", "soft_update", "SoftUpdate",
+__all__ = ["load_error", "HParams", "KEYLESS_HP", "COMPILE_MIN_UPDATES", "hp_docs", "format_hp_help", "make_generators", "randn", "td_target", "soft_update", "SoftUpdate",
            "resolve_dtype"]
 
 
@@ -319,3 +319,12 @@ class Compiled:
                           f"running it eagerly (hp update=eager gives the same numbers)", RuntimeWarning, stacklevel=2)
             self.compiled = None
             return self.fn(*args)
+
+
+def load_error(e: BaseException, torch_file: bool = True) -> str:
+    """Why a file did not load, in one line: torch.load's own words for a corrupt or truncated file (a
+    paragraph on `weights_only`, or "Invalid argument") miss the point, so it is named by its type."""
+    text = " ".join(str(e).split())
+    why = ("missing" if isinstance(e, FileNotFoundError) else "permission denied" if isinstance(e, PermissionError)
+           else "truncated, corrupt or not a file torch.save wrote" if torch_file else text[:160])
+    return why if isinstance(e, (FileNotFoundError, PermissionError)) else f"{type(e).__name__}: {why}"

@@ -26,7 +26,8 @@ import torch
 from moisac.atomic import atomic_write
 
 from .agent import Agent
-from .checkpoint import CheckpointError, agent_for, load_agent, load_error, read_run
+from .checkpoint import CheckpointError, agent_for, load_agent, read_run
+from .common import load_error
 from .spec import TrainSpec
 
 __all__ = ["FORMAT", "export_policy", "load_policy", "load_any"]
