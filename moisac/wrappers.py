@@ -289,7 +289,10 @@ class ZetaConditionedVecEnv(VectorEnv):
             return self._obs(obs), np.zeros(self.num_envs), term, trunc, {**info, "zeta": self.zeta.copy()}
         rew = self.reward(info)
         w = np.multiply(self.zeta, self.eta)
-        terms = np.concatenate([w * info["vector_reward"], -(self.penalty * info["violation"])[:, None]], axis=-1)
-        info = {**info, "zeta": self.zeta.copy(), "reward_terms": terms}
+        neg_pv = -(self.penalty * info["violation"])[:, None]
+        terms = np.concatenate([w * info["vector_reward"], neg_pv], axis=-1)
+        # The terms before the weight: r = zeta . basis[:, :3] + basis[:, 3] for any zeta (solvers.drl.relabel).
+        basis = np.concatenate([self.eta * info["vector_reward"], neg_pv], axis=-1)
+        info = {**info, "zeta": self.zeta.copy(), "reward_terms": terms, "reward_basis": basis}
         self._needs_reset = bool(np.all(term))
         return self._obs(obs), rew, term, trunc, info

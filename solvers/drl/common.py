@@ -102,6 +102,13 @@ class HParams:
     """(choice) Weight-conditioned training (TrainSpec.conditioning = "zeta"): each episode's zeta is drawn
     from Dirichlet(zeta_alpha, zeta_alpha, zeta_alpha); 1 is uniform on the simplex, < 1 favours its
     corners."""
+    zeta_relabel: float = 0.0
+    """Weight-conditioned training (beyond the paper): the fraction of each replay batch whose weight is
+    redrawn from Dirichlet(zeta_alpha) at sampling time, in s and s' alike, with the reward recomputed
+    from the stored terms, r = sum_i zeta_i eta_i v_i - PV violation (Eq. 24; `solvers.drl.relabel`).
+    Exact, because no weight moves the UAV or the channel; every transition then trains the critic at
+    many weights (as CAPQL and Envelope Q-learning sample their update weights). 0: the episode's own
+    weight only."""
     # -- how the learners cope with this task (docs/drl.md); the paper's form is the first value of each --
     critic: Literal["mlp", "split"] = "split"
     """(choice) The critic's structure: "mlp" is the paper's one network Q(s, a); "split" is
@@ -178,6 +185,8 @@ class HParams:
         for name in ("noise_sigma", "noise_clip", "learning_starts", "action_l2", "beam_noise_scale"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{prefix}.{name}", getattr(self, name), "a number >= 0")
+        if not 0 <= self.zeta_relabel <= 1:
+            raise ConfigError(f"{prefix}.zeta_relabel", self.zeta_relabel, "a fraction in [0, 1]")
 
 
 @functools.lru_cache(maxsize=None)

@@ -104,13 +104,14 @@ class Batch(NamedTuple):
     weights: Tensor  # (K, B) importance weights c_i / max c (ones for uniform / ere)
     rew_beam: Tensor  # (K, B) the part of rew that the beam sets (nets.SplitCritic); zeros if not given
     discount: Tensor | None = None  # (K, B) gamma^m of an n-step batch (rew is then the m-step return); None: gamma
+    basis: Tensor | None = None  # (K, B, n_basis) the reward's terms before the weight (solvers.drl.relabel); None if not kept
 
 
 class ReplayBuffer:
     """K lockstep circular buffers of capacity B_max, sampled by one of the four schemes."""
 
     def __init__(self, K: int, obs_dim: int, act_dim: int, cfg: ReplayConfig, device="cpu",
-                 dtype=torch.float32):
+                 dtype=torch.float32, n_basis: int = 0):
         if K < 1:
             raise ValueError("K must be >= 1")
         self.K, self.obs_dim, self.act_dim, self.cfg = int(K), int(obs_dim), int(act_dim), cfg
@@ -123,6 +124,8 @@ class ReplayBuffer:
         self.next_obs = torch.zeros(K, cap, obs_dim, **kw)
         self.done = torch.zeros(K, cap, **kw)
         self.rew_beam = torch.zeros(K, cap, **kw)
+        # The reward's terms before the weight, (K, cap, n_basis), kept only for zeta relabelling (n_basis > 0).
+        self.basis = torch.zeros(K, cap, n_basis, **kw) if n_basis else None
         # Raw priorities p_i (Eq. 44); unused slots hold 0 and are never inside a window. prio_pow
         # caches p_i**beta1 in float64 (what Eq. 45 sums), kept in step with prio on every write,
         # so that sample() does nothing per call but the cumulative sum over the window.
@@ -149,11 +152,12 @@ class ReplayBuffer:
             raise ValueError(f"expected shape {shape}, got {tuple(t.shape)}")
         return t
 
-    def add(self, obs, act, rew, next_obs, done, rew_beam=None) -> None:
+    def add(self, obs, act, rew, next_obs, done, rew_beam=None, basis=None) -> None:
         """Write one transition per agent at slot ``ptr`` (overwriting the oldest when full).
 
         Shapes (K, S), (K, A), (K,), (K, S), (K,) and (K,) for ``rew_beam`` (the beam's part of the
-        reward, zeros if None); numpy arrays or tensors. The new transitions get the current maximum
+        reward, zeros if None), (K, n_basis) for ``basis`` (kept only by a buffer made with n_basis > 0);
+        numpy arrays or tensors. The new transitions get the current maximum
         priority of their agent, so PER/RPER sample them soon.
         """
         K, S, A = self.K, self.obs_dim, self.act_dim
@@ -164,6 +168,10 @@ class ReplayBuffer:
         self.next_obs[:, p] = self._as(next_obs, (K, S))
         self.done[:, p] = self._as(done, (K,))
         self.rew_beam[:, p] = 0.0 if rew_beam is None else self._as(rew_beam, (K,))
+        if self.basis is not None:
+            if basis is None:
+                raise ValueError("this buffer keeps the reward's terms (n_basis > 0): pass basis")
+            self.basis[:, p] = self._as(basis, (K, self.basis.shape[-1]))
         self.prio[:, p] = self.max_prio
         self.prio_pow[:, p] = self._pow(self.max_prio)
         self.ptr = (p + 1) % self.cfg.capacity
@@ -241,14 +249,17 @@ class ReplayBuffer:
 
         idx = (j + start) % self.cfg.capacity  # (K, B) physical slots
         a = self._agents[:, None]
+        basis = None if self.basis is None else self.basis[a, idx]
         if n_step > 1:
+            if basis is not None:
+                raise ValueError("the reward's terms are kept for one-step batches only (n_step = 1)")
             rew, last, discount = self._n_step(idx, int(n_step), float(gamma))
             return Batch(idx=idx, obs=self.obs[a, idx], act=self.act[a, idx], rew=rew,
                          next_obs=self.next_obs[a, last], done=self.done[a, last], weights=weights,
                          rew_beam=self.rew_beam[a, idx], discount=discount)
         return Batch(idx=idx, obs=self.obs[a, idx], act=self.act[a, idx], rew=self.rew[a, idx],
                      next_obs=self.next_obs[a, idx], done=self.done[a, idx], weights=weights,
-                     rew_beam=self.rew_beam[a, idx])
+                     rew_beam=self.rew_beam[a, idx], basis=basis)
 
     def _n_step(self, idx: Tensor, n: int, gamma: float) -> tuple[Tensor, Tensor, Tensor]:
         """n-step returns from slots ``idx`` (K, B): (R, last, gamma^m) with
@@ -296,7 +307,7 @@ class ReplayBuffer:
             "config": asdict(self.cfg), "K": self.K, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "obs": self.obs.clone(), "act": self.act.clone(), "rew": self.rew.clone(),
             "next_obs": self.next_obs.clone(), "done": self.done.clone(), "rew_beam": self.rew_beam.clone(),
-            "prio": self.prio.clone(),
+            "prio": self.prio.clone(), **({} if self.basis is None else {"basis": self.basis.clone()}),
             "max_prio": self.max_prio.clone(), "ptr": self.ptr, "size": self._size,
         }
 
@@ -307,5 +318,9 @@ class ReplayBuffer:
             raise ValueError("state_dict does not match this buffer's K, obs_dim, act_dim, capacity")
         for name in ("obs", "act", "rew", "next_obs", "done", "rew_beam", "prio", "max_prio"):
             getattr(self, name).copy_(torch.as_tensor(d[name]))
+        if self.basis is not None:
+            if "basis" not in d:
+                raise ValueError("state_dict holds no reward terms (basis) for this buffer's zeta relabelling")
+            self.basis.copy_(torch.as_tensor(d["basis"]))
         self.prio_pow.copy_(self._pow(self.prio))
         self.ptr, self._size = int(d["ptr"]), int(d["size"])

@@ -115,6 +115,10 @@ class TrainSpec:
             raise ConfigError("hp.beam_weights", self.hp.beam_weights,
                               "'learned' unless the agent is weight-conditioned (conditioning = 'zeta', as "
                               "gdmddpg-cond) with the split critic's channel beam head")
+        if self.hp.zeta_relabel > 0 and (self.conditioning != "zeta" or self.hp.n_step != 1):
+            raise ConfigError("hp.zeta_relabel", self.hp.zeta_relabel,
+                              "0 unless the agent is weight-conditioned (conditioning = 'zeta', as gdmddpg-cond) "
+                              "with one-step targets (n_step = 1)")
         for name, v in (("lrs", self.lrs), ("schedules", self.schedules)):
             if v is not None and len(v) != len(self.seeds):
                 raise ConfigError(name, list(v), f"one entry per seed ({len(self.seeds)})")
@@ -166,6 +170,8 @@ class TrainSpec:
             d["hp"].pop("joint_step")
         if self.hp.beam_weights == "learned":  # the same
             d["hp"].pop("beam_weights")
+        if self.hp.zeta_relabel == 0:  # the same
+            d["hp"].pop("zeta_relabel")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 

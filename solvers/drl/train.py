@@ -36,6 +36,7 @@ from .checkpoint import CheckpointError, RunDir, RunState, load_agent, write_csv
 from .common import make_generators, resolve_dtype
 from .evaluation import EpisodeLosses, EpisodeStats, eval_gens, evaluate, evaluate_weights, mean_rows, rollout, to_torch
 from .interrupt import Interrupted, deferred_interrupt
+from .relabel import relabel_zeta
 from .replay import ReplayBuffer, ReplayConfig
 from .spec import CONDITIONING, TrainSpec, make_env, make_spec
 
@@ -116,7 +117,8 @@ def _make_buffer(spec: TrainSpec, obs_dim: int, act_dim: int) -> ReplayBuffer:
     hp = spec.hp
     cfg = ReplayConfig(scheme=hp.replay, capacity=hp.buffer_size, f_min=hp.f_min, rho=hp.rho, beta1=hp.beta1,
                        beta2_start=hp.beta2_start, beta2_end=hp.beta2_end)
-    return ReplayBuffer(spec.K, obs_dim, act_dim, cfg, device=spec.device, dtype=resolve_dtype(spec.dtype))
+    return ReplayBuffer(spec.K, obs_dim, act_dim, cfg, device=spec.device, dtype=resolve_dtype(spec.dtype),
+                        n_basis=4 if hp.zeta_relabel > 0 else 0)  # the reward's terms, for solvers.drl.relabel
 
 
 # -- one slot: collect, then train -------------------------------------------------------------------
@@ -132,7 +134,8 @@ def _collect(spec: TrainSpec, run: RunState, stats: EpisodeStats) -> None:
     stats.add(r, info)
     if run.agent.learns:
         terms = info["reward_terms"]  # [zeta1 eta1 R^U, zeta2 eta2 G', zeta3 eta3 E', -PV violation]
-        run.buffer.add(run.obs, a, r, obs2, term.astype(float), rew_beam=terms[:, 0] + terms[:, 1])
+        run.buffer.add(run.obs, a, r, obs2, term.astype(float), rew_beam=terms[:, 0] + terms[:, 1],
+                       basis=info.get("reward_basis"))
     run.obs = obs2
 
 
@@ -146,6 +149,7 @@ def _learn(spec: TrainSpec, run: RunState, losses: EpisodeLosses, u: int, U: int
     for _ in range(hp.updates_per_step):
         batch = run.buffer.sample(hp.batch_size, run.sample_gens, u=u, U=U, progress=run.steps / total,
                                   n_step=hp.n_step, gamma=hp.gamma)
+        batch = relabel_zeta(batch, hp.zeta_relabel, hp.zeta_alpha, run.sample_gens)  # 0: batch as it is
         res = run.agent.update(batch)
         run.buffer.update_priorities(batch.idx, res["td"])
         losses.add(res)
