@@ -130,3 +130,10 @@ def test_a_relabelled_run_trains_and_a_killed_one_resumes_to_the_same_numbers(tm
     plain = make_spec("gdmddpg-cond", 4, [0, 1], scenario_overrides=SMALL, eval_every=2, eval_episodes=1,
                       hp_overrides={**hp, "zeta_relabel": 0.0}, checkpoint_every=2)
     assert train(plain, tmp_path / "c", progress=False)["eval"] != whole["eval"]
+
+
+def test_moisac_train_takes_it_for_the_conditioned_agent(tmp_path):
+    out = tmp_path / "r"
+    assert main(["train", "--algo", "gdmddpg-cond", "--episodes", "2", "--hp", "zeta_relabel=1", "--hp", "hidden=16",
+                 "--hp", "batch_size=8", "--set", "horizon.slots=5", "--out", str(out), "--quiet"]) == 0
+    assert json.loads((out / "spec.json").read_text())["hp"]["zeta_relabel"] == 1.0

@@ -39,8 +39,8 @@ def _count(method: str, hp: HParams, shape: tuple[int, int, int], action_mode: s
     from .spec import make_spec
 
     sc = _shaped(*shape)
-    # beam_weights = "zeta" adds no weight and needs a conditioned spec, which this unconditioned one is not
-    hp = dataclasses.replace(hp, beam_weights="learned")
+    # beam_weights = "zeta" and zeta_relabel add no weight and need a conditioned spec, which this one is not
+    hp = dataclasses.replace(hp, beam_weights="learned", zeta_relabel=0.0)
     spec = dataclasses.replace(make_spec(method, 1, [0], scenario=sc, preset={}), hp=hp, action_mode=action_mode)
     act_dim = sc.action_dim if action_mode == "full" else 2
     with torch.random.fork_rng(devices=[]):
@@ -84,7 +84,8 @@ def memory_parts(method: str, hp: HParams, scenario: Scenario, K: int, episodes:
     if method != "random":  # the random method has no networks, buffer or gradient steps
         allw, trained = parameters(method, hp, scenario, action_mode)
         out["networks and optimiser state"] = K * item * (allw + 3 * trained)
-        out["replay buffers"] = K * float(hp.buffer_size) * (item * (2 * obs + act + 4) + 8)
+        basis = 4 if hp.zeta_relabel > 0 else 0  # the reward's terms kept for solvers.drl.relabel
+        out["replay buffers"] = K * float(hp.buffer_size) * (item * (2 * obs + act + 4 + basis) + 8)
         G = hp.diffusion_steps if hp.actor == "diffusion" else 1
         M, N, L = scenario.M, scenario.N, scenario.L
         chan = 2 * (N * M + N * L + L * M) if hp.beam_head == "channel" else 0
