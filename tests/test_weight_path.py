@@ -66,3 +66,24 @@ def test_conditioned_hv_scores_each_seed_as_the_pareto_study_does():
     hv = [api.hypervolume(g[list(api.OBJECTIVES)].to_numpy(float)) for _, g in df.groupby("seed")]
     assert row["seeds"] == 3 and row["hypervolume"] == pytest.approx(np.mean(hv))
     assert 0.0 <= row["hypervolume"] <= 1.0 and row["rate_range"] >= 0
+
+
+def test_perweight_hv_scores_each_seeds_agents_at_their_own_weights(tmp_path):
+    """scripts/perweight_hv.py on a one-episode job (3 corner weights x 2 seeds): each row is its agent's
+    final evaluation at its own weight, and each seed's HV is the study's hypervolume of its 3 points."""
+    import pandas as pd
+
+    from solvers import api
+
+    pw_spec = importlib.util.spec_from_file_location("perweight_hv", ROOT / "scripts" / "perweight_hv.py")
+    pw = importlib.util.module_from_spec(pw_spec)
+    pw_spec.loader.exec_module(pw)
+    out = tmp_path / "hv.csv"
+    assert pw.main(["--episodes", "1", "--seeds", "2", "--partitions", "1", "--hp", "hidden=8", "--eval-episodes", "1",
+                    "--out", str(tmp_path / "run"), "--csv", str(out)]) == 0
+    summary, rows = pd.read_csv(out), pd.read_csv(tmp_path / "hv_seeds.csv")
+    assert sorted(rows["zeta"]) == sorted(["(0.0, 0.0, 1.0)", "(0.0, 1.0, 0.0)", "(1.0, 0.0, 0.0)"] * 2)
+    ev = pd.read_csv(tmp_path / "run" / "eval.csv")
+    assert sorted(ev["return"]) == pytest.approx(sorted(rows["return"]))
+    hv = [api.hypervolume(g[list(api.OBJECTIVES)].to_numpy(float)) for _, g in rows.groupby("seed")]
+    assert summary["seeds"][0] == 2 and summary["hypervolume"][0] == pytest.approx(np.mean(hv))

@@ -47,7 +47,7 @@ FORMAT = 1  # the layout of a run's result; bump when it changes
 KEYLESS = {"hp": ("update",)}
 # Options fields added after runs were committed, left out of the key at their default (which is what
 # those runs used), so that the committed runs keep their keys.
-LATE_DEFAULTS = {"hp": {"policy_delay": 1, "joint_step": False, "beam_weights": "learned"}}
+LATE_DEFAULTS = {"hp": {"policy_delay": 1, "joint_step": False, "beam_weights": "learned", "zeta_relabel": 0.0}}
 
 _ROOT = Path(__file__).resolve().parents[2]
 _PACKAGES = ("moisac", "solvers")  # the repository's code; anything else imported is a dependency
