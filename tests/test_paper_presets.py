@@ -101,17 +101,18 @@ def test_the_committed_paper_config_table_is_the_committed_runs():
         df = cmp.final(runs / name)
         assert len(df) == 5 and df["slots"].iloc[0] == 50_000
         assert cmp.row(df) + " " in page, name  # the page adds the saturation column after it
-    for name, slots in (("ddpg-paper_200k", 200_000), ("gdmddpg-paper_200k_partial", None)):
-        if (runs / name).is_dir():  # the 200,000-slot runs (the GDMDDPG one in progress)
-            df = cmp.final(runs / name)
-            assert len(df) == 5 and (slots is None or df["slots"].iloc[0] == slots)
-            assert cmp.row(df) + " " in page, name
-    for line in cmp.versus(cmp.final(runs / "gdmddpg-paper_50k"), cmp.final(runs / "ddpg-paper_50k")):
-        claim, rest = line[2:].split(": ", 1)
-        assert rest.split(",")[0].split(" (")[0] in page, line  # each relative difference is on the page
+    for name in ("ddpg-paper_200k", "gdmddpg-paper_200k"):
+        df = cmp.final(runs / name)
+        assert len(df) == 5 and df["slots"].iloc[0] == 200_000
+        assert cmp.row(df) + " " in page, name
+    for budget in ("50k", "200k"):  # each relative difference of the claims is on the page
+        lines = cmp.versus(cmp.final(runs / f"gdmddpg-paper_{budget}"), cmp.final(runs / f"ddpg-paper_{budget}"))
+        for line in lines:
+            claim, rest = line[2:].split(": ", 1)
+            assert rest.split(",")[0].split(" (")[0] in page, (budget, line)
 
 
-@pytest.mark.parametrize("name", ["ddpg-paper_50k", "gdmddpg_50k", "ddpg-paper_200k"])
+@pytest.mark.parametrize("name", ["ddpg-paper_50k", "gdmddpg_50k", "ddpg-paper_200k", "gdmddpg-paper_200k"])
 def test_a_committed_policy_rolls_out_to_its_committed_evaluation(name):
     """paper_figs/paper_config_runs/<run>/policy.pt (`moisac export`) evaluated on the runner's
     evaluation episodes gives the run's last eval.csv rows: to float tolerance (the committed runs were
