@@ -87,3 +87,25 @@ def test_perweight_hv_scores_each_seeds_agents_at_their_own_weights(tmp_path):
     assert sorted(ev["return"]) == pytest.approx(sorted(rows["return"]))
     hv = [api.hypervolume(g[list(api.OBJECTIVES)].to_numpy(float)) for _, g in rows.groupby("seed")]
     assert summary["seeds"][0] == 2 and summary["hypervolume"][0] == pytest.approx(np.mean(hv))
+
+
+def test_weight_cross_q_scores_each_corners_action_with_the_critic_at_every_corner(tmp_path):
+    """scripts/weight_cross_q.py on a tiny trained conditioned run: a 3 x 3 table of critic gaps with a
+    zero diagonal (an action against itself), and finite action spreads."""
+    import torch
+
+    from solvers.drl.spec import make_spec
+    from solvers.drl.train import train
+
+    torch.set_num_threads(1)
+    sc = {"horizon.slots": 5, "bs.antennas": 2, "irs.lx": 1, "irs.ly": 2, "users.positions": [[180, 190, 0]]}
+    spec = make_spec("gdmddpg-cond", 3, [0, 1], scenario_overrides=sc, eval_every=0, eval_episodes=1,
+                     hp_overrides={"hidden": 16, "batch_size": 8, "learning_starts": 5, "f_min": 5, "update": "eager"})
+    train(spec, tmp_path / "run", progress=False)
+    xq_spec = importlib.util.spec_from_file_location("weight_cross_q", ROOT / "scripts" / "weight_cross_q.py")
+    xq = importlib.util.module_from_spec(xq_spec)
+    xq_spec.loader.exec_module(xq)
+    out = xq.cross_q(str(tmp_path / "run"), n=16)
+    assert out["Q"].shape == (3, 3) and np.allclose(np.diag(out["Q"]), 0.0) and np.isfinite(out["Q"]).all()
+    assert out["K"] == 2 and all(b >= 0 and w >= 0 for b, w in out["spread"].values())
+    assert np.abs(out["Q"]).sum() > 0  # the actions for different weights differ, and so do their values
