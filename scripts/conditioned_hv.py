@@ -28,7 +28,6 @@ sys.path.insert(0, str(ROOT))
 
 def score(label: str, path: str, partitions: int = 4, episodes: int | None = None) -> tuple[dict, pd.DataFrame]:
     """(summary row, per (weight, seed) rows) of one conditioned policy."""
-    from moisac.runner.results import ci95
     from solvers import api
 
     spec, agent = api.load_policy(path)
@@ -39,17 +38,26 @@ def score(label: str, path: str, partitions: int = 4, episodes: int | None = Non
             rows.append({"label": label, "zeta": tuple(round(float(v), 6) for v in z), "seed": r["seed"],
                          **{m: r[m] for m in ("return", "rate", "gain_db", "energy", "penalties")}})
     df = pd.DataFrame(rows)
+    return summarise(label, df, W), df
+
+
+def summarise(label: str, df: pd.DataFrame, W) -> dict:
+    """The summary row of per-(weight, seed) rows `df` (columns zeta, seed, return and the objectives):
+    each seed's points scored as the Pareto study scores a method's (HV and EU at the weights W), the
+    mean and 95% CI over seeds, the ranges of the seed means over the weights and the mean penalties."""
+    from moisac.runner.results import ci95
+    from solvers import api
+
     hv, eu = [], []
     for _, g in df.groupby("seed"):
         F = g[list(api.OBJECTIVES)].to_numpy(float)
         hv.append(api.hypervolume(F))
         eu.append(api.expected_utility(F, W))
     means = df.groupby("zeta")[["rate", "gain_db", "energy"]].mean()
-    out = {"label": label, "seeds": len(hv), "hypervolume": float(np.mean(hv)), "hypervolume_ci": ci95(hv),
-           "expected_utility": float(np.mean(eu)), "expected_utility_ci": ci95(eu),
-           **{f"{m}_range": float(means[m].max() - means[m].min()) for m in ("rate", "gain_db", "energy")},
-           "penalties": float(df["penalties"].mean()), "mean_return": float(df["return"].mean())}
-    return out, df
+    return {"label": label, "seeds": len(hv), "hypervolume": float(np.mean(hv)), "hypervolume_ci": ci95(hv),
+            "expected_utility": float(np.mean(eu)), "expected_utility_ci": ci95(eu),
+            **{f"{m}_range": float(means[m].max() - means[m].min()) for m in ("rate", "gain_db", "energy")},
+            "penalties": float(df["penalties"].mean()), "mean_return": float(df["return"].mean())}
 
 
 def main(argv=None) -> int:

@@ -19,11 +19,11 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))  # conditioned_hv.summarise
 
 
 def main(argv=None) -> int:
@@ -41,7 +41,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from moisac.runner.results import ci95
+    from conditioned_hv import summarise
     from moisac.scenario import Scenario
     from solvers import api
     from solvers.drl.train import make_spec, train
@@ -62,17 +62,7 @@ def main(argv=None) -> int:
     rows = [{"label": label, "zeta": zetas[r["agent"] // len(seeds)], "seed": r["seed"],
              **{m: r[m] for m in ("return", "rate", "gain_db", "energy", "penalties")}} for r in last]
     df = pd.DataFrame(rows)
-    hv, eu = [], []
-    for _, g in df.groupby("seed"):
-        F = g[list(api.OBJECTIVES)].to_numpy(float)
-        hv.append(api.hypervolume(F))
-        eu.append(api.expected_utility(F, W))
-    means = df.groupby("zeta")[["rate", "gain_db", "energy"]].mean()
-    out = pd.DataFrame([{
-        "label": label, "seeds": len(hv), "hypervolume": float(np.mean(hv)), "hypervolume_ci": ci95(hv),
-        "expected_utility": float(np.mean(eu)), "expected_utility_ci": ci95(eu),
-        **{f"{m}_range": float(means[m].max() - means[m].min()) for m in ("rate", "gain_db", "energy")},
-        "penalties": float(df["penalties"].mean()), "mean_return": float(df["return"].mean())}])
+    out = pd.DataFrame([summarise(label, df, W)])  # scored as scripts/conditioned_hv.py scores its rows
     with pd.option_context("display.width", 200, "display.max_columns", 30):
         print(out.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     if a.csv:
